@@ -1,0 +1,351 @@
+"""Typed, validated training configuration.
+
+A ``TrainConfig`` is built from a preset (``PRESETS``), an optional YAML file that names the
+preset and lists only its differences, and dotted overrides such as ``loss.contrastive.n=60``.
+The same dotted overrides are a sweep trial's parameters, so any trial is reproducible from the
+command line::
+
+    cops-sweep train my.yaml loss.contrastive.n=60 network.size=tiny
+
+Every model is frozen and rejects unknown keys; validation errors name the dotted field
+(``ConfigError``).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+__all__ = [
+    "PRESETS",
+    "ConfigError",
+    "ContrastiveConfig",
+    "DataConfig",
+    "LossConfig",
+    "NetworkConfig",
+    "OptimConfig",
+    "ScaleInvariantConfig",
+    "SynthSpec",
+    "TrainConfig",
+    "TrainerConfig",
+    "apply_overrides",
+    "config_hash",
+    "flatten",
+    "load_config",
+    "parse_override",
+    "resolve_config",
+]
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be used; the message is one line naming the dotted field."""
+
+    def __init__(self, message: str, *, field: str | None = None) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+# ---------------------------------------------------------------------------------------------
+# data
+# ---------------------------------------------------------------------------------------------
+
+
+class SynthSpec(_Frozen):
+    """A synthetic dataset that the data layer writes into ``DataConfig.root`` on first use."""
+
+    preset: Literal["ms2", "vivid"] = "ms2"
+    frames: int = Field(300, ge=8, description="total frames over all splits")
+    size: tuple[int, int] = Field((64, 160), description="thermal (H, W) in pixels")
+    seed: int = 0
+
+
+class DataConfig(_Frozen):
+    dataset: Literal["ms2", "vivid"] = "ms2"
+    root: Path = Path("data/MS2")
+    modality: Literal["thermal", "rgb"] = "thermal"
+    crop: tuple[int, int] | None = Field((256, 640), description="training crop (H, W); None = full")
+    augment: bool = True
+    sample_step: int | None = Field(
+        None, ge=1, description="None = the official per-split stride (train 1, val 3, test 10)"
+    )
+    test_splits: tuple[str, ...] | None = Field(
+        None, description="None = every test split of the dataset"
+    )
+    max_depth: float | None = Field(
+        None, gt=0, description="evaluation range in metres; None = the dataset's (MS2 80, ViViD 10)"
+    )
+    pseudo_dir: Path | None = Field(
+        None, description="pseudo-depth cache; None = <root>/pseudo_depth/<pseudo_model>"
+    )
+    pseudo_model: str = "depth-anything-v2-metric-outdoor-large"
+    thermal_clip: Literal["image", "group"] = "image"
+    thermal_rearrange: bool = False
+    batch_size: int = Field(12, ge=1)
+    eval_batch_size: int = Field(1, ge=1)
+    num_workers: int = Field(4, ge=0)
+    synthesize: SynthSpec | None = None
+
+
+# ---------------------------------------------------------------------------------------------
+# network
+# ---------------------------------------------------------------------------------------------
+
+
+class NetworkConfig(_Frozen):
+    name: str = "nlspn"
+    size: Literal["paper", "small", "tiny"] = "paper"
+    options: dict[str, Any] = Field(
+        default_factory=dict, description="keyword options of the network's builder"
+    )
+    proj_dim: int = Field(64, ge=1, description="output channels of COPS's projection head")
+
+    @field_validator("name")
+    @classmethod
+    def _known_network(cls, name: str) -> str:
+        from cops.networks import NETWORKS
+
+        if name not in NETWORKS:
+            raise ValueError(f"unknown network {name!r}; expected one of {sorted(NETWORKS)}")
+        return name
+
+
+# ---------------------------------------------------------------------------------------------
+# loss
+# ---------------------------------------------------------------------------------------------
+
+
+class ContrastiveConfig(_Frozen):
+    """Depth-aware contrastive loss (method.md section 4)."""
+
+    enabled: bool = True
+    n: int | None = Field(60, ge=1, description="samples per pseudo-class; None = no cap")
+    psi_min: int = Field(1, ge=1)
+    psi_max: int | None = Field(20, ge=1, description="upper class margin; None = no bound")
+    temperature: float = Field(0.1, gt=0)
+    bin_width: float = Field(0.5, gt=0, description="pseudo-class width in metres")
+
+    @model_validator(mode="after")
+    def _margins(self) -> ContrastiveConfig:
+        if self.psi_max is not None and self.psi_max < self.psi_min:
+            raise ValueError(
+                f"psi_max ({self.psi_max}) must be >= psi_min ({self.psi_min}), or null"
+            )
+        return self
+
+
+class ScaleInvariantConfig(_Frozen):
+    """Scale-invariant loss on sampled pseudo-depth pixels (method.md section 5)."""
+
+    enabled: bool = True
+    alpha: float | None = Field(
+        0.25, gt=0, le=1, description="sampled fraction of pseudo pixels; None = all"
+    )
+    lam: float = Field(0.5, ge=0, le=1)
+
+
+class LossConfig(_Frozen):
+    w_edge: float = Field(0.01, ge=0)
+    w_gt: float = Field(1.0, ge=0)
+    w_pseudo: float = Field(0.2, ge=0)
+    contrastive: ContrastiveConfig = ContrastiveConfig()
+    scale_invariant: ScaleInvariantConfig = ScaleInvariantConfig()
+
+
+# ---------------------------------------------------------------------------------------------
+# optimisation and trainer
+# ---------------------------------------------------------------------------------------------
+
+
+class OptimConfig(_Frozen):
+    name: Literal["adam", "adamw"] = "adam"
+    lr: float = Field(1e-3, gt=0)
+    weight_decay: float = Field(0.0, ge=0)
+    scheduler: Literal["cosine_warm_restarts", "onecycle", "none"] = "cosine_warm_restarts"
+    # Resolved: the paper names cosine annealing with warm restarts but no period; we restart
+    # every `restart_epochs` epochs (None = one cycle over the whole run).
+    restart_epochs: int | None = Field(10, ge=1)
+    min_lr: float = Field(1e-6, ge=0)
+    ema_decay: float | None = Field(None, gt=0, lt=1, description="EMA of weights (BP-Net recipe)")
+
+
+class TrainerConfig(_Frozen):
+    """Options passed through to ``lightning.Trainer``."""
+
+    max_epochs: int = Field(40, ge=1)
+    accelerator: str = "auto"
+    devices: int | str = "auto"
+    precision: str = "32-true"
+    gradient_clip_val: float | None = Field(None, gt=0)
+    limit_train_batches: int | float | None = None
+    limit_val_batches: int | float | None = None
+    limit_test_batches: int | float | None = None
+    log_every_n_steps: int = Field(50, ge=1)
+    check_val_every_n_epoch: int = Field(1, ge=1)
+    deterministic: bool = False
+
+
+class TrainConfig(_Frozen):
+    seed: int = 0
+    data: DataConfig = DataConfig()
+    network: NetworkConfig = NetworkConfig()
+    loss: LossConfig = LossConfig()
+    optim: OptimConfig = OptimConfig()
+    trainer: TrainerConfig = TrainerConfig()
+
+
+# ---------------------------------------------------------------------------------------------
+# presets
+# ---------------------------------------------------------------------------------------------
+
+#: Named starting points. A config file names one (``preset: synthetic``) and lists only the
+#: differences. Values are nested dicts of TrainConfig fields.
+PRESETS: dict[str, dict[str, Any]] = {
+    # The paper's setting (method.md section 6): MS2 thermal, NLSPN ResNet-34, batch 12,
+    # 40 epochs, 640x256 training crops, the full COPS loss.
+    "paper": {},
+    # The embedded default: the synthetic MS2 set written on first use, tiny networks, small
+    # images and a few epochs, so a sweep runs in minutes on a laptop CPU.
+    "synthetic": {
+        "data": {
+            "root": "cops-runs/data/synthetic-ms2",
+            "crop": None,
+            "batch_size": 4,
+            "eval_batch_size": 4,
+            "num_workers": 0,
+            "pseudo_model": "synthetic",
+            "synthesize": {"preset": "ms2", "frames": 300, "size": [64, 160], "seed": 0},
+        },
+        "network": {"size": "tiny"},
+        "trainer": {"max_epochs": 4, "log_every_n_steps": 10},
+        "optim": {"restart_epochs": None},
+    },
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# building a config
+# ---------------------------------------------------------------------------------------------
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Split ``a.b.c=value`` into the dotted key and the YAML-parsed value."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ConfigError(f"override {text!r}: expected dotted.key=value")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"override {key}: value {raw!r} is not valid YAML ({exc})", field=key)
+    return key, value
+
+
+def apply_overrides(tree: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """Return a deep copy of ``tree`` with each dotted key set to its value.
+
+    Intermediate mappings are created as needed; unknown keys are kept so that validation can
+    name them.
+    """
+    out = copy.deepcopy(dict(tree))
+    for dotted, value in overrides.items():
+        node = out
+        parts = dotted.split(".")
+        for i, part in enumerate(parts[:-1]):
+            child = node.get(part)
+            if child is None:
+                child = node[part] = {}
+            elif not isinstance(child, dict):
+                prefix = ".".join(parts[: i + 1])
+                raise ConfigError(f"{dotted}: {prefix} is a value, not a section", field=dotted)
+            node = child
+        node[parts[-1]] = copy.deepcopy(value)
+    return out
+
+
+def _deep_merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(dict(base))
+    for key, value in top.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _format_validation_error(exc: ValidationError, *, source: str) -> ConfigError:
+    err = exc.errors()[0]
+    field = ".".join(str(p) for p in err["loc"]) or "<root>"
+    if err["type"] == "extra_forbidden":
+        message = "unknown key"
+    else:
+        message = err["msg"].removeprefix("Value error, ")
+    more = f" (and {len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
+    return ConfigError(f"{source}: {field}: {message}{more}", field=field)
+
+
+def resolve_config(
+    preset: str = "paper",
+    *,
+    tree: Mapping[str, Any] | None = None,
+    overrides: Mapping[str, Any] | Iterable[str] = (),
+    source: str = "config",
+) -> TrainConfig:
+    """Preset, then ``tree`` (nested differences), then dotted ``overrides``, validated."""
+    if preset not in PRESETS:
+        raise ConfigError(
+            f"{source}: preset: unknown preset {preset!r}; expected one of {sorted(PRESETS)}",
+            field="preset",
+        )
+    merged = _deep_merge(PRESETS[preset], tree or {})
+    if not isinstance(overrides, Mapping):
+        overrides = dict(parse_override(o) for o in overrides)
+    merged = apply_overrides(merged, overrides)
+    try:
+        return TrainConfig.model_validate(merged)
+    except ValidationError as exc:
+        raise _format_validation_error(exc, source=source) from None
+
+
+def load_config(path: str | Path, overrides: Sequence[str] = ()) -> TrainConfig:
+    """Load a YAML config (``preset:`` plus differences) and apply CLI overrides."""
+    path = Path(path)
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc})".replace("\n", " ")) from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level")
+    preset = raw.pop("preset", "paper")
+    return resolve_config(preset, tree=raw, overrides=overrides, source=str(path))
+
+
+def flatten(cfg: BaseModel | Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Flatten a config into ``{dotted.key: value}`` with JSON-friendly leaves."""
+    tree = cfg.model_dump(mode="json") if isinstance(cfg, BaseModel) else dict(cfg)
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(value, dict) and value:
+            out.update(flatten(value, prefix=f"{dotted}."))
+        else:
+            out[dotted] = value
+    return out
+
+
+def config_hash(cfg: TrainConfig, *, length: int = 12) -> str:
+    """A stable hash of the fully resolved config: a trial's identity."""
+    blob = json.dumps(cfg.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:length]

@@ -1,0 +1,111 @@
+"""The contract every registered network keeps, run over the whole registry (``NETWORKS``)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from cops.networks import NETWORKS, NetOutput, build_network
+from tests.networks.reference import PAPER_PARAMS
+
+H, W = 64, 150  # deliberately not a multiple of 16 or 32: networks pad and crop themselves
+
+
+def _batch(b: int = 2, h: int = H, w: int = W, seed: int = 0) -> dict[str, object]:
+    g = torch.Generator().manual_seed(seed)
+    gt = 2.0 + 30.0 * torch.rand(b, 1, h, w, generator=g)
+    sparse = gt * (torch.rand(b, 1, h, w, generator=g) < 0.05)
+    K = torch.tensor([[0.8 * w, 0.0, w / 2], [0.0, 0.8 * w, h / 2], [0.0, 0.0, 1.0]])
+    return {
+        "image": torch.randn(b, 3, h, w, generator=g),
+        "sparse": sparse,
+        "gt": gt,
+        "K": K.expand(b, 3, 3).clone(),
+        "condition": ["day"] * b,
+        "frame": [f"seq/{i:06d}" for i in range(b)],
+    }
+
+
+def _n_params(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def test_registry_is_not_empty() -> None:
+    assert NETWORKS, "no network registered"
+
+
+@pytest.fixture(params=sorted(NETWORKS), ids=str)
+def tiny(request: pytest.FixtureRequest) -> tuple[str, torch.nn.Module]:
+    torch.manual_seed(0)
+    return request.param, build_network(request.param, size="tiny")
+
+
+def test_output_shapes_and_finite(tiny: tuple[str, torch.nn.Module]) -> None:
+    name, net = tiny
+    out = net(_batch())
+    assert isinstance(out, NetOutput)
+    assert out.depth.shape == (2, 1, H, W), name
+    assert out.guidance.shape[0] == 2 and out.guidance.shape[-2:] == (H, W), name
+    assert out.guidance.shape[1] == net.guidance_channels, name
+    assert torch.isfinite(out.depth).all() and torch.isfinite(out.guidance).all(), name
+    for weight, pred in out.aux_preds:
+        assert weight > 0 and pred.shape == (2, 1, H, W), name
+
+
+def test_backward_reaches_every_parameter(tiny: tuple[str, torch.nn.Module]) -> None:
+    name, net = tiny
+    net.train()
+    out = net(_batch())
+    loss = out.depth.mean() + out.guidance.mean()
+    for weight, pred in out.aux_preds:
+        loss = loss + weight * pred.mean()
+    loss.backward()
+    unused = type(net).unused_parameters
+    missing = [
+        n
+        for n, p in net.named_parameters()
+        if p.requires_grad and (p.grad is None or not torch.isfinite(p.grad).all())
+        and not any(n.startswith(prefix) for prefix in unused)
+    ]
+    assert not missing, f"{name}: no gradient reaches {missing[:5]}"
+
+
+def test_eval_is_deterministic(tiny: tuple[str, torch.nn.Module]) -> None:
+    name, net = tiny
+    net.eval()
+    batch = _batch(seed=3)
+    with torch.no_grad():
+        a, b = net(batch).depth, net(batch).depth
+    assert torch.equal(a, b), name
+
+
+def test_tiny_is_under_two_million_parameters(tiny: tuple[str, torch.nn.Module]) -> None:
+    name, net = tiny
+    assert _n_params(net) < 2_000_000, f"{name}: {_n_params(net):,} parameters at tiny size"
+
+
+@pytest.mark.parametrize(
+    ("name", "options", "expected"),
+    [p for p in PAPER_PARAMS if p[0] in NETWORKS],
+    ids=lambda v: str(v) if not isinstance(v, float) else f"{v / 1e6:.2f}M",
+)
+def test_paper_parameter_count(name: str, options: dict[str, object], expected: float) -> None:
+    with torch.device("meta"):  # count without allocating paper-size weights
+        net = build_network(name, size="paper", **options)
+    count = _n_params(net)
+    assert abs(count - expected) / expected < 0.05, f"{name} {options}: {count:,} vs {expected:,.0f}"
+
+
+def test_every_reference_network_is_registered_or_pending() -> None:
+    # A reference count whose network is not registered yet is reported, not hidden.
+    pending = sorted({p[0] for p in PAPER_PARAMS} - set(NETWORKS))
+    if pending:
+        pytest.xfail(f"not registered yet: {pending}")
+
+
+def test_unknown_network_and_option_are_rejected() -> None:
+    with pytest.raises(ValueError, match="unknown network 'nope'"):
+        build_network("nope")
+    name = sorted(NETWORKS)[0]
+    with pytest.raises(ValueError, match="unknown option 'bogus'"):
+        build_network(name, size="tiny", bogus=1)
