@@ -74,7 +74,9 @@ class DataConfig(_Frozen):
     dataset: Literal["ms2", "vivid"] = "ms2"
     root: Path = Path("data/MS2")
     modality: Literal["thermal", "rgb"] = "thermal"
-    crop: tuple[int, int] | None = Field((256, 640), description="training crop (H, W); None = full")
+    crop: tuple[int, int] | None = Field(
+        (256, 640), description="training crop (H, W); None = full"
+    )
     augment: bool = True
     sample_step: int | None = Field(
         None, ge=1, description="None = the official per-split stride (train 1, val 3, test 10)"
@@ -83,7 +85,9 @@ class DataConfig(_Frozen):
         None, description="None = every test split of the dataset"
     )
     max_depth: float | None = Field(
-        None, gt=0, description="evaluation range in metres; None = the dataset's (MS2 80, ViViD 10)"
+        None,
+        gt=0,
+        description="evaluation range in metres; None = the dataset's (MS2 80, ViViD 10)",
     )
     pseudo_dir: Path | None = Field(
         None, description="pseudo-depth cache; None = <root>/pseudo_depth/<pseudo_model>"
@@ -247,7 +251,8 @@ def parse_override(text: str) -> tuple[str, Any]:
     try:
         value = yaml.safe_load(raw) if raw.strip() else None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"override {key}: value {raw!r} is not valid YAML ({exc})", field=key)
+        msg = f"override {key}: value {raw!r} is not valid YAML ({exc})".replace("\n", " ")
+        raise ConfigError(msg, field=key) from None
     return key, value
 
 

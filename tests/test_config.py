@@ -40,7 +40,7 @@ def test_apply_overrides_does_not_mutate_and_creates_sections() -> None:
     out = apply_overrides(tree, {"a.c": 2, "x.y.z": 3})
     assert tree == {"a": {"b": 1}}
     assert out == {"a": {"b": 1, "c": 2}, "x": {"y": {"z": 3}}}
-    with pytest.raises(ConfigError, match="a.b is a value"):
+    with pytest.raises(ConfigError, match=r"a\.b is a value"):
         apply_overrides(tree, {"a.b.c": 1})
 
 
@@ -67,7 +67,9 @@ def test_bad_values_name_the_dotted_field(override: str, field: str, text: str) 
 
 def test_inverted_margins_are_rejected() -> None:
     with pytest.raises(ConfigError, match=r"loss.contrastive: psi_max \(2\) must be >= psi_min"):
-        resolve_config("paper", overrides=["loss.contrastive.psi_min=3", "loss.contrastive.psi_max=2"])
+        resolve_config(
+            "paper", overrides=["loss.contrastive.psi_min=3", "loss.contrastive.psi_max=2"]
+        )
 
 
 def test_unknown_preset_is_rejected() -> None:

@@ -64,7 +64,8 @@ def test_backward_reaches_every_parameter(tiny: tuple[str, torch.nn.Module]) -> 
     missing = [
         n
         for n, p in net.named_parameters()
-        if p.requires_grad and (p.grad is None or not torch.isfinite(p.grad).all())
+        if p.requires_grad
+        and (p.grad is None or not torch.isfinite(p.grad).all())
         and not any(n.startswith(prefix) for prefix in unused)
     ]
     assert not missing, f"{name}: no gradient reaches {missing[:5]}"
@@ -93,7 +94,9 @@ def test_paper_parameter_count(name: str, options: dict[str, object], expected: 
     with torch.device("meta"):  # count without allocating paper-size weights
         net = build_network(name, size="paper", **options)
     count = _n_params(net)
-    assert abs(count - expected) / expected < 0.05, f"{name} {options}: {count:,} vs {expected:,.0f}"
+    assert abs(count - expected) / expected < 0.05, (
+        f"{name} {options}: {count:,} vs {expected:,.0f}"
+    )
 
 
 def test_every_reference_network_is_registered_or_pending() -> None:
