@@ -224,6 +224,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "data": {
             "root": "cops-runs/data/synthetic-ms2",
             "crop": None,
+            "sample_step": 1,
             "batch_size": 4,
             "eval_batch_size": 4,
             "num_workers": 0,
