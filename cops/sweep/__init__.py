@@ -1,0 +1,1 @@
+"""The experiment-sweep service: Optuna studies schedule training trials, MLflow tracks them."""
