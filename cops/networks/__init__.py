@@ -12,12 +12,15 @@ from collections.abc import Callable
 from typing import Any
 
 from cops.networks.base import DepthNetwork, NetOutput
+from cops.networks.nlspn import build_nlspn
 
 __all__ = ["NETWORKS", "SIZES", "DepthNetwork", "NetOutput", "build_network"]
 
 SIZES: tuple[str, ...] = ("paper", "small", "tiny")
 
-NETWORKS: dict[str, Callable[..., DepthNetwork]] = {}
+NETWORKS: dict[str, Callable[..., DepthNetwork]] = {
+    "nlspn": build_nlspn,
+}
 
 
 def build_network(name: str, *, size: str = "paper", **options: Any) -> DepthNetwork:
