@@ -13,6 +13,7 @@ from typing import Any
 
 from cops.networks.base import DepthNetwork, NetOutput
 from cops.networks.nlspn import build_nlspn
+from cops.networks.s2d import build_s2d
 
 __all__ = ["NETWORKS", "SIZES", "DepthNetwork", "NetOutput", "build_network"]
 
@@ -20,6 +21,7 @@ SIZES: tuple[str, ...] = ("paper", "small", "tiny")
 
 NETWORKS: dict[str, Callable[..., DepthNetwork]] = {
     "nlspn": build_nlspn,
+    "s2d": build_s2d,
 }
 
 
