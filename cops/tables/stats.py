@@ -26,19 +26,24 @@ def mean_std(values: Sequence[float]) -> tuple[float | None, float | None]:
 def welch_p(a: Sequence[float], b: Sequence[float]) -> float | None:
     """Two-sided p-value of Welch's unequal-variance t-test of ``a`` against ``b``.
 
-    None when either side has fewer than ``MIN_SEEDS_FOR_TEST`` values. When both sides have
-    zero variance the test is undefined: p = 1 for equal means (no evidence of a difference),
-    p = 0 for different ones (every seed agrees on a different value).
+    t = (mean_a - mean_b) / sqrt(var_a / n_a + var_b / n_b), with the Welch-Satterthwaite
+    degrees of freedom; the same p as ``scipy.stats.ttest_ind(a, b, equal_var=False)``.
+    None when either side has fewer than ``MIN_SEEDS_FOR_TEST`` values. Variances within float
+    noise of zero count as zero (seeds that agree to the last digit); when both are zero the
+    test is undefined: p = 1 for equal means, p = 0 for different ones.
     """
     if len(a) < MIN_SEEDS_FOR_TEST or len(b) < MIN_SEEDS_FOR_TEST:
         return None
     mean_a, std_a = mean_std(a)
     mean_b, std_b = mean_std(b)
     assert mean_a is not None and mean_b is not None and std_a is not None and std_b is not None
-    if std_a == 0.0 and std_b == 0.0:
-        return 1.0 if mean_a == mean_b else 0.0
+    noise = 1e-12 * max(1.0, abs(mean_a), abs(mean_b))
+    se_a = (std_a if std_a > noise else 0.0) ** 2 / len(a)  # squared standard errors
+    se_b = (std_b if std_b > noise else 0.0) ** 2 / len(b)
+    if se_a + se_b == 0.0:
+        return 1.0 if abs(mean_a - mean_b) <= noise else 0.0
+    t = (mean_a - mean_b) / math.sqrt(se_a + se_b)
+    df = (se_a + se_b) ** 2 / (se_a**2 / (len(a) - 1) + se_b**2 / (len(b) - 1))
     from scipy import stats
 
-    result = stats.ttest_ind(list(a), list(b), equal_var=False)
-    p = float(result.pvalue)
-    return None if math.isnan(p) else p
+    return float(2.0 * stats.t.sf(abs(t), df))
