@@ -1,6 +1,6 @@
 # The `table:` blocks of the six paper experiments (the same text goes in sweeps/<name>.yaml).
 ablation_contr:
-  caption: Performance comparisons of the index number n and maximum margin psi_max in depth-aware contrastive learning (NLSPN ResN-18, MS2 thermal).
+  caption: Performance comparisons of the index number n and maximum margin psi_max in depth-aware contrastive learning (NLSPN ResNet-18, MS2 thermal).
   paper: ablation_contr.csv
   key_title: Method
   metric_title: Metrics
