@@ -12,6 +12,7 @@ from collections.abc import Callable
 from typing import Any
 
 from cops.networks.base import DepthNetwork, NetOutput
+from cops.networks.cspn import build_cspn
 from cops.networks.nlspn import build_nlspn
 from cops.networks.s2d import build_s2d
 
@@ -20,6 +21,7 @@ __all__ = ["NETWORKS", "SIZES", "DepthNetwork", "NetOutput", "build_network"]
 SIZES: tuple[str, ...] = ("paper", "small", "tiny")
 
 NETWORKS: dict[str, Callable[..., DepthNetwork]] = {
+    "cspn": build_cspn,
     "nlspn": build_nlspn,
     "s2d": build_s2d,
 }
