@@ -37,7 +37,9 @@ def version() -> None:
 
 def _register_all() -> None:
     # One line per command module; each keeps its own imports lazy.
-    modules: list[object] = []
+    from cops.cli import sweep
+
+    modules: list[object] = [sweep]
     for module in modules:
         module.register(app)  # type: ignore[attr-defined]
 

@@ -1,0 +1,299 @@
+"""``cops-sweep validate | run | worker | status | studies``: the sweep service's commands.
+
+Each command is a few lines over ``cops.sweep``; options fall back to environment variables
+(``COPS_STORAGE``, ``MLFLOW_TRACKING_URI``, ``COPS_RUNS_DIR``, ...). A bad spec, storage URL
+or tracking URI exits 2 with one line and creates nothing.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
+import typer
+
+from cops.cli._common import fail
+
+if TYPE_CHECKING:
+    from cops.sweep import Sweep
+
+__all__ = ["register"]
+
+SpecArg = Annotated[
+    Path,
+    typer.Argument(help="The sweep spec (e.g. sweeps/ablation_contr.yaml).", show_default=False),
+]
+ProfileOpt = Annotated[
+    str | None,
+    typer.Option("--profile", "-p", help="Profile of the spec (default: paper)."),
+]
+StorageOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--storage",
+        envvar="COPS_STORAGE",
+        help="Optuna storage URL (default: sqlite:///<runs dir>/optuna.db).",
+    ),
+]
+TrackingOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--tracking-uri",
+        envvar="MLFLOW_TRACKING_URI",
+        help="MLflow tracking URI (default: sqlite:///<runs dir>/mlflow.db).",
+    ),
+]
+RunsDirOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--runs-dir",
+        envvar="COPS_RUNS_DIR",
+        help="Folder of databases, checkpoints and logs (default: cops-runs).",
+    ),
+]
+HeartbeatOpt = Annotated[
+    int,
+    typer.Option(
+        "--heartbeat-interval",
+        envvar="COPS_HEARTBEAT_INTERVAL",
+        min=1,
+        help="Seconds between heartbeats of a running trial.",
+    ),
+]
+GraceOpt = Annotated[
+    int,
+    typer.Option(
+        "--grace-period",
+        envvar="COPS_GRACE_PERIOD",
+        min=1,
+        help="Seconds of silence before a running trial is failed and re-queued.",
+    ),
+]
+MaxRetryOpt = Annotated[
+    int,
+    typer.Option("--max-retry", min=0, help="Re-queues of a trial whose worker died."),
+]
+ObjectiveOpt = Annotated[
+    str,
+    typer.Option(
+        "--objective",
+        help="What a trial runs: fit (train), or trivial (no training; for load tests).",
+    ),
+]
+TrialSecondsOpt = Annotated[
+    float,
+    typer.Option("--trial-seconds", min=0.0, help="trivial objective: seconds per trial."),
+]
+
+
+def _sweep(
+    spec: Path,
+    profile: str | None,
+    storage: str | None,
+    tracking_uri: str | None,
+    runs_dir: Path | None,
+    heartbeat_interval: int | None = None,
+    grace_period: int | None = None,
+    max_retry: int | None = None,
+) -> Sweep:
+    from cops.sweep import Sweep
+    from cops.sweep.storage import (
+        DEFAULT_GRACE_PERIOD,
+        DEFAULT_HEARTBEAT_INTERVAL,
+        DEFAULT_MAX_RETRY,
+    )
+
+    return Sweep.load(
+        spec,
+        profile=profile,
+        storage=storage,
+        tracking_uri=tracking_uri,
+        runs_dir=runs_dir,
+        heartbeat_interval=heartbeat_interval or DEFAULT_HEARTBEAT_INTERVAL,
+        grace_period=grace_period or DEFAULT_GRACE_PERIOD,
+        max_retry=DEFAULT_MAX_RETRY if max_retry is None else max_retry,
+    )
+
+
+def _check_objective(name: str) -> None:
+    from cops.sweep import OBJECTIVES
+
+    if name not in OBJECTIVES:
+        fail(f"--objective: unknown objective {name!r}; expected one of {sorted(OBJECTIVES)}")
+
+
+def validate(spec: SpecArg, profile: ProfileOpt = None) -> None:
+    """Check a spec completely (every profile, cell and network); run and create nothing."""
+    from cops.sweep import validate_spec
+
+    typer.echo(str(validate_spec(spec, profiles=[profile] if profile else None)))
+
+
+def run(
+    spec: SpecArg,
+    profile: ProfileOpt = None,
+    workers: Annotated[
+        int, typer.Option("--workers", "-w", min=0, help="Local worker processes; 0: only enqueue.")
+    ] = 1,
+    retry_failed: Annotated[
+        bool, typer.Option("--retry-failed", help="Re-queue cells whose trials failed.")
+    ] = False,
+    storage: StorageOpt = None,
+    tracking_uri: TrackingOpt = None,
+    runs_dir: RunsDirOpt = None,
+    heartbeat_interval: HeartbeatOpt = 30,
+    grace_period: GraceOpt = 120,
+    max_retry: MaxRetryOpt = 3,
+    objective: ObjectiveOpt = "fit",
+    trial_seconds: TrialSecondsOpt = 0.0,
+    progress: Annotated[bool, typer.Option(help="Show the live progress bar.")] = True,
+) -> None:
+    """Enqueue every missing cell x seed, then run them in local worker processes."""
+    from cops.sweep import run_sweep
+
+    _check_objective(objective)
+    sweep = _sweep(
+        spec, profile, storage, tracking_uri, runs_dir, heartbeat_interval, grace_period, max_retry
+    )
+    result = run_sweep(
+        sweep,
+        workers=workers,
+        retry_failed=retry_failed,
+        objective=objective,
+        options={"seconds": trial_seconds},
+        show_progress=progress,
+    )
+    e = result.enqueued
+    typer.echo(
+        f"{sweep.name}: enqueued {e.added}, re-queued {e.retried}"
+        + (f", cancelled {e.stale_cancelled} stale" if e.stale_cancelled else "")
+    )
+    _print_status(sweep)
+    if e.failed_left:
+        typer.echo(f"{e.failed_left} cell(s) failed earlier; re-queue them with --retry-failed")
+    for code, log in zip(result.worker_codes, result.logs, strict=False):
+        if code != 0:
+            typer.echo(f"a worker exited with code {code}; see {log}", err=True)
+    if not result.ok:
+        raise typer.Exit(1)
+
+
+def worker(
+    spec: SpecArg,
+    profile: ProfileOpt = None,
+    forever: Annotated[
+        bool, typer.Option("--forever", help="Keep polling for new trials instead of exiting.")
+    ] = False,
+    poll_interval: Annotated[
+        float, typer.Option("--poll-interval", min=0.1, help="Seconds between polls when idle.")
+    ] = 2.0,
+    storage: StorageOpt = None,
+    tracking_uri: TrackingOpt = None,
+    runs_dir: RunsDirOpt = None,
+    heartbeat_interval: HeartbeatOpt = 30,
+    grace_period: GraceOpt = 120,
+    max_retry: MaxRetryOpt = 3,
+    objective: ObjectiveOpt = "fit",
+    trial_seconds: TrialSecondsOpt = 0.0,
+) -> None:
+    """Run WAITING trials of a sweep until none is left (or forever); join from any host."""
+    from cops.sweep import OBJECTIVES, run_worker
+    from cops.sweep.storage import mask_url
+
+    _check_objective(objective)
+    sweep = _sweep(
+        spec, profile, storage, tracking_uri, runs_dir, heartbeat_interval, grace_period, max_retry
+    )
+    typer.echo(f"worker: {sweep.name} on {mask_url(sweep.storage_url)}")
+
+    def show(o: object) -> None:
+        from cops.sweep.worker import TrialOutcome
+
+        assert isinstance(o, TrialOutcome)
+        value = "" if o.value is None else f" {sweep.spec.objective.metric}={o.value:.4g}"
+        error = f" ({o.error})" if o.error else ""
+        head = f"trial {o.number} {o.label!r} seed {o.seed}"
+        typer.echo(f"{head}: {o.state} in {o.seconds:.1f}s{value}{error}")
+
+    report = run_worker(
+        sweep,
+        objective=OBJECTIVES[objective],
+        options={"seconds": trial_seconds},
+        forever=forever,
+        poll_interval=poll_interval,
+        on_outcome=show,
+    )
+    typer.echo(
+        f"worker done: {len(report.outcomes)} trial(s), {report.count('COMPLETE')} complete, "
+        f"{report.count('FAIL')} failed, {report.count('PRUNED')} pruned"
+    )
+
+
+def status(
+    spec: SpecArg,
+    profile: ProfileOpt = None,
+    storage: StorageOpt = None,
+    tracking_uri: TrackingOpt = None,
+    runs_dir: RunsDirOpt = None,
+) -> None:
+    """Show a sweep's progress: trials per state and each cell's seeds and objective."""
+    _print_status(_sweep(spec, profile, storage, tracking_uri, runs_dir))
+
+
+def studies(storage: StorageOpt = None) -> None:
+    """List the studies in a storage with their trials per state."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from cops.sweep import list_studies
+    from cops.sweep.schema import RUN_STATES
+
+    found = list_studies(storage)
+    if not found:
+        typer.echo("no studies")
+        return
+    table = Table("study", *(s.lower() for s in RUN_STATES), box=None)
+    for info in found:
+        table.add_row(info.name, *(str(info.counts.get(s, 0)) for s in RUN_STATES))
+    Console().print(table)
+
+
+def _print_status(sweep: Sweep) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from cops.sweep.schema import COL_LABEL, COL_SEED, COL_STALE, COL_STATE
+    from cops.sweep.storage import mask_url
+
+    p = sweep.progress()
+    typer.echo(
+        f"{sweep.name} ({mask_url(sweep.storage_url)}): {p.done}/{p.expected} done, "
+        f"running {p.running}, waiting {p.waiting}, failed {p.failed}"
+        + (f", pruned {p.pruned}" if p.pruned else "")
+    )
+    frame = sweep.results()
+    if frame.empty:
+        return
+    metric = sweep.spec.objective.metric
+    table = Table("label", "seeds done", "states", metric, box=None)
+    current = frame[~frame[COL_STALE].astype(bool)]
+    labels = [c.label for c in sweep.cells()] or list(dict.fromkeys(current[COL_LABEL]))
+    for label in labels:
+        rows = current[current[COL_LABEL] == label]
+        done = rows[rows[COL_STATE] == "COMPLETE"]
+        states = ", ".join(f"{s} {n}" for s, n in rows[COL_STATE].value_counts().items())
+        value = "-"
+        if metric in done.columns and done[metric].notna().any():
+            value = f"{done[metric].mean():.4g}"
+        seeds = f"{done[COL_SEED].nunique()}/{len(sweep.seeds)}"
+        table.add_row(str(label), seeds, states or "-", value)
+    Console().print(table)
+
+
+def register(app: typer.Typer) -> None:
+    """Add the sweep commands to the ``cops-sweep`` app."""
+    app.command("validate")(validate)
+    app.command("run")(run)
+    app.command("worker")(worker)
+    app.command("status")(status)
+    app.command("studies")(studies)

@@ -1,0 +1,519 @@
+"""The sweep spec: one YAML file per experiment, validated before anything runs.
+
+A spec names a base config (a preset plus dotted overrides), the table's rows (``cells``),
+the seeds, the objective, the mode (an exhaustive ``grid`` of the cells, or a ``search`` over
+a space) and the profiles (``paper``, ``synthetic``, ...) that each give their own study
+``<name>@<profile>``. Every key is checked (``extra="forbid"``); an error is one line naming
+the file and the field, e.g. ``sweeps/x.yaml: cells[2].grid.loss.contrastive.n: empty grid``.
+
+A spec holds data only: names of presets, networks, samplers and pruners are looked up in
+fixed tables, never imported, so a spec cannot make ``cops`` run code of its choosing.
+
+Example (abridged ``sweeps/ablation_contr.yaml``)::
+
+    name: ablation_contr
+    base:
+      preset: paper
+      overrides: {network.options.backbone: resnet18, loss.scale_invariant.enabled: false}
+    cells:
+      - label: L_base
+        overrides: {loss.contrastive.enabled: false}
+      - label: "L_base + L_contr (n={loss.contrastive.n})"
+        grid: {loss.contrastive.n: [45, 60, 75, 90]}
+        overrides: {loss.contrastive.psi_max: null}
+    seeds: [0]
+    objective: {metric: test/all/rmse}
+    profiles:
+      paper: {}
+      synthetic: {preset: synthetic}
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import re
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from cops.config import ConfigError
+
+__all__ = [
+    "DEFAULT_PROFILE",
+    "BaseSpec",
+    "ChoiceParam",
+    "ExplicitCell",
+    "FloatParam",
+    "GridCell",
+    "IntParam",
+    "ObjectiveSpec",
+    "ProfileSpec",
+    "PrunerSpec",
+    "Rule",
+    "SamplerSpec",
+    "SearchSpec",
+    "SpecError",
+    "SweepSpec",
+    "load_spec",
+    "metric_direction",
+    "parse_spec",
+    "spec_hash",
+]
+
+#: The profile used when none is named.
+DEFAULT_PROFILE = "paper"
+
+Scalar = str | bool | int | float | None
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+_DOTTED = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
+
+
+class SpecError(ConfigError):
+    """A sweep spec that cannot be used; the message is one line naming the file and field."""
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+def _check_overrides(value: Mapping[str, Any], *, scalars: bool) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, v in value.items():
+        if not _DOTTED.match(key):
+            raise ValueError(f"{key!r} is not a dotted config key such as loss.contrastive.n")
+        if scalars and not isinstance(v, Scalar):
+            raise ValueError(
+                f"{key}: a cell's value must be a scalar (null, bool, number or string), "
+                f"got {type(v).__name__}; put structured values in base.overrides"
+            )
+        out[key] = v
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# base, rules and profiles
+# ---------------------------------------------------------------------------------------------
+
+
+class Rule(_Frozen):
+    """Overrides applied to every cell whose resolved config matches ``match``.
+
+    Rules let one profile set what depends on a cell, e.g. the synthetic ViViD data root for
+    the cells with ``data.dataset: vivid``. They run after the cell's own overrides.
+    """
+
+    match: dict[str, Scalar] = Field(min_length=1)
+    overrides: dict[str, Any] = Field(min_length=1)
+
+    @field_validator("match")
+    @classmethod
+    def _match_keys(cls, v: dict[str, Any]) -> dict[str, Any]:
+        return _check_overrides(v, scalars=True)
+
+    @field_validator("overrides")
+    @classmethod
+    def _keys(cls, v: dict[str, Any]) -> dict[str, Any]:
+        return _check_overrides(v, scalars=False)
+
+
+class BaseSpec(_Frozen):
+    """The config every cell starts from: a preset (``cops.config.PRESETS``) and overrides."""
+
+    preset: str = "paper"
+    overrides: dict[str, Any] = Field(default_factory=dict)
+    when: tuple[Rule, ...] = ()
+
+    @field_validator("overrides")
+    @classmethod
+    def _keys(cls, v: dict[str, Any]) -> dict[str, Any]:
+        return _check_overrides(v, scalars=False)
+
+
+class ProfileSpec(_Frozen):
+    """A named variant of the whole sweep (its own study): e.g. the synthetic set, tiny nets.
+
+    ``preset`` replaces the base's preset; ``overrides`` apply after the base's and before
+    the cells'; ``when`` rules after the cells'. ``seeds`` and ``n_trials`` replace the spec's.
+    """
+
+    preset: str | None = None
+    overrides: dict[str, Any] = Field(default_factory=dict)
+    when: tuple[Rule, ...] = ()
+    seeds: tuple[int, ...] | None = Field(None, min_length=1)
+    n_trials: int | None = Field(None, ge=1)
+    description: str = ""
+
+    @field_validator("overrides")
+    @classmethod
+    def _keys(cls, v: dict[str, Any]) -> dict[str, Any]:
+        return _check_overrides(v, scalars=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# cells
+# ---------------------------------------------------------------------------------------------
+
+
+class ExplicitCell(_Frozen):
+    """One row of the table: a label and the dotted overrides that define it."""
+
+    label: str = Field(min_length=1)
+    overrides: dict[str, Scalar] = Field(default_factory=dict)
+
+    @field_validator("overrides")
+    @classmethod
+    def _keys(cls, v: dict[str, Any]) -> dict[str, Any]:
+        return _check_overrides(v, scalars=True)
+
+
+class GridCell(_Frozen):
+    """Rows from the product of ``grid`` values (first key slowest), plus shared overrides.
+
+    ``label`` is a template: ``{loss.contrastive.n}`` is replaced by the row's value (``-``
+    for null). Without a label, rows are labelled ``n=45``, ``n=60``, ... by the last part of
+    each key (the full key where two keys share a last part).
+    """
+
+    grid: dict[str, list[Scalar]] = Field(min_length=1)
+    label: str | None = Field(None, min_length=1)
+    overrides: dict[str, Scalar] = Field(default_factory=dict)
+
+    @field_validator("grid")
+    @classmethod
+    def _non_empty(cls, v: dict[str, list[Any]]) -> dict[str, list[Any]]:
+        for key, values in v.items():
+            _check_overrides({key: None}, scalars=True)
+            if not values:
+                raise ValueError(f"{key}: empty grid (give at least one value)")
+            seen: list[Any] = []
+            for x in values:
+                _check_overrides({key: x}, scalars=True)
+                if any(type(x) is type(y) and x == y for y in seen):
+                    raise ValueError(f"{key}: value {x!r} is listed twice")
+                seen.append(x)
+        return v
+
+    @field_validator("overrides")
+    @classmethod
+    def _keys(cls, v: dict[str, Any]) -> dict[str, Any]:
+        return _check_overrides(v, scalars=True)
+
+    @model_validator(mode="after")
+    def _template(self) -> GridCell:
+        if self.label is not None:
+            for name in re.findall(r"\{([^{}]*)\}", self.label):
+                if name not in self.grid:
+                    raise ValueError(
+                        f"label {self.label!r} names {{{name}}}, which is not a grid key "
+                        f"(grid keys: {sorted(self.grid)})"
+                    )
+        both = sorted(set(self.grid) & set(self.overrides))
+        if both:
+            raise ValueError(f"{both[0]} is both a grid key and an override")
+        return self
+
+
+def _cell_kind(value: Any) -> str:
+    # Called on raw YAML data when validating and on model instances when serializing.
+    if isinstance(value, GridCell) or (isinstance(value, Mapping) and "grid" in value):
+        return "grid_cell"
+    return "explicit_cell"
+
+
+CellSpec = Annotated[
+    Annotated[ExplicitCell, Tag("explicit_cell")] | Annotated[GridCell, Tag("grid_cell")],
+    Discriminator(_cell_kind),
+]
+
+
+# ---------------------------------------------------------------------------------------------
+# objective and search
+# ---------------------------------------------------------------------------------------------
+
+
+def metric_direction(metric: str) -> Literal["minimize", "maximize"]:
+    """``minimize`` or ``maximize`` for a metric key such as ``test/all/rmse`` or ``val/mae``,
+    from the project's one table of directions (``cops.metrics.METRIC_DIRECTIONS``)."""
+    from cops.metrics import direction
+
+    try:
+        return direction(metric)
+    except (KeyError, ValueError) as exc:
+        raise ValueError(f"{exc}; or set objective.direction explicitly") from None
+
+
+class ObjectiveSpec(_Frozen):
+    """The metric a trial reports to Optuna (its final value) and whether lower is better."""
+
+    metric: str = Field("test/all/rmse", pattern=r"^[a-z0-9_]+(/[a-z0-9_]+)+$")
+    direction: Literal["minimize", "maximize"] | None = None
+
+    @model_validator(mode="after")
+    def _direction(self) -> ObjectiveSpec:
+        if self.direction is None:
+            object.__setattr__(self, "direction", metric_direction(self.metric))
+        return self
+
+    @property
+    def resolved_direction(self) -> Literal["minimize", "maximize"]:
+        assert self.direction is not None  # set by the validator
+        return self.direction
+
+
+class IntParam(_Frozen):
+    type: Literal["int"]
+    low: int
+    high: int
+    step: int = Field(1, ge=1)
+    log: bool = False
+
+    @model_validator(mode="after")
+    def _range(self) -> IntParam:
+        if self.low >= self.high:
+            raise ValueError(f"inverted range: low ({self.low}) must be < high ({self.high})")
+        if self.log and (self.step != 1 or self.low < 1):
+            raise ValueError("log scale needs low >= 1 and step 1")
+        return self
+
+
+class FloatParam(_Frozen):
+    type: Literal["float"]
+    low: float
+    high: float
+    step: float | None = Field(None, gt=0)
+    log: bool = False
+
+    @model_validator(mode="after")
+    def _range(self) -> FloatParam:
+        if not (math.isfinite(self.low) and math.isfinite(self.high)):
+            raise ValueError("low and high must be finite")
+        if self.low >= self.high:
+            raise ValueError(f"inverted range: low ({self.low}) must be < high ({self.high})")
+        if self.log and (self.step is not None or self.low <= 0):
+            raise ValueError("log scale needs low > 0 and no step")
+        return self
+
+
+class ChoiceParam(_Frozen):
+    type: Literal["choice"]
+    choices: list[Scalar] = Field(min_length=1)
+
+    @field_validator("choices")
+    @classmethod
+    def _distinct(cls, v: list[Any]) -> list[Any]:
+        if len({json.dumps(x) for x in v}) != len(v):
+            raise ValueError("choices must be distinct")
+        return v
+
+
+ParamSpec = Annotated[IntParam | FloatParam | ChoiceParam, Field(discriminator="type")]
+
+
+class SamplerSpec(_Frozen):
+    """Optuna's sampler with every option pinned (Optuna 5 changed TPE's defaults)."""
+
+    name: Literal["tpe", "random"] = "tpe"
+    seed: int = 0
+    n_startup_trials: int = Field(10, ge=0, description="tpe: random trials first")
+    multivariate: bool = True
+    constant_liar: bool = True
+
+
+class PrunerSpec(_Frozen):
+    """Optuna's pruner; it judges the ``monitor`` metric reported after each epoch."""
+
+    name: Literal["median", "hyperband", "none"] = "median"
+    n_startup_trials: int = Field(5, ge=0, description="median: trials before any pruning")
+    n_warmup_steps: int = Field(1, ge=0, description="median: epochs before a trial is judged")
+    min_resource: int = Field(1, ge=1, description="hyperband: epochs of the first rung")
+    max_resource: int | Literal["auto"] = "auto"
+    reduction_factor: int = Field(3, ge=2)
+    monitor: str | None = Field(
+        None, description="per-epoch metric; None = val/<the objective's last part>"
+    )
+
+
+class SearchSpec(_Frozen):
+    """Search mode: ``n_trials`` points of ``space`` drawn by ``sampler``, judged by ``pruner``."""
+
+    sampler: SamplerSpec = SamplerSpec()
+    space: dict[str, ParamSpec] = Field(min_length=1)
+    n_trials: int = Field(ge=1)
+    pruner: PrunerSpec = PrunerSpec()
+
+    @field_validator("space")
+    @classmethod
+    def _keys(cls, v: dict[str, Any]) -> dict[str, Any]:
+        for key in v:
+            _check_overrides({key: None}, scalars=True)
+        return v
+
+
+# ---------------------------------------------------------------------------------------------
+# the spec
+# ---------------------------------------------------------------------------------------------
+
+
+class SweepSpec(_Frozen):
+    """One experiment: a table's cells x seeds (grid) or a search, under several profiles."""
+
+    name: str = Field(description="study name prefix; the study is <name>@<profile>")
+    description: str = ""
+    base: BaseSpec = BaseSpec()
+    cells: tuple[CellSpec, ...] = ()
+    seeds: tuple[int, ...] = Field((0,), min_length=1)
+    objective: ObjectiveSpec = ObjectiveSpec()
+    mode: Literal["grid", "search"] = "grid"
+    search: SearchSpec | None = None
+    profiles: dict[str, ProfileSpec] = Field(
+        default_factory=lambda: {DEFAULT_PROFILE: ProfileSpec()}
+    )
+    # Read by the tables (issue 5); kept as data here so that its validation is a one-line
+    # change of this annotation.
+    table: dict[str, Any] | None = None
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        if not _NAME.match(v):
+            raise ValueError(
+                f"{v!r}: use letters, digits, '_', '-' and '.' (it names the study and folders)"
+            )
+        return v
+
+    @field_validator("seeds")
+    @classmethod
+    def _seeds(cls, v: tuple[int, ...]) -> tuple[int, ...]:
+        if len(set(v)) != len(v):
+            raise ValueError("seeds must be distinct")
+        return v
+
+    @field_validator("profiles")
+    @classmethod
+    def _profiles(cls, v: dict[str, ProfileSpec]) -> dict[str, ProfileSpec]:
+        if not v:
+            raise ValueError("give at least one profile")
+        for name, profile in v.items():
+            if not _NAME.match(name):
+                raise ValueError(f"profile name {name!r}: use letters, digits, '_', '-', '.'")
+            if profile.seeds is not None and len(set(profile.seeds)) != len(profile.seeds):
+                raise ValueError(f"{name}.seeds must be distinct")
+        return v
+
+    @model_validator(mode="after")
+    def _mode(self) -> SweepSpec:
+        if self.mode == "grid":
+            if self.search is not None:
+                raise ValueError("search: only used with mode: search")
+            if not self.cells:
+                raise ValueError("cells: a grid sweep needs at least one cell")
+        else:
+            if self.search is None:
+                raise ValueError("search: mode: search needs a search block")
+            if self.cells:
+                raise ValueError("cells: search mode draws its cells from search.space")
+            for name, profile in self.profiles.items():
+                seeds = profile.seeds if profile.seeds is not None else self.seeds
+                if len(seeds) != 1:
+                    raise ValueError(
+                        f"seeds: search mode trains each point once; give one seed "
+                        f"(profile {name} has {len(seeds)})"
+                    )
+        return self
+
+    def profile(self, name: str | None) -> ProfileSpec:
+        """The named profile (``paper`` when ``None``), or a SpecError listing the valid ones."""
+        name = name or DEFAULT_PROFILE
+        if name not in self.profiles:
+            raise SpecError(
+                f"{self.name}: profile: unknown profile {name!r}; "
+                f"expected one of {sorted(self.profiles)}",
+                field="profile",
+            )
+        return self.profiles[name]
+
+    def seeds_for(self, profile: str | None) -> tuple[int, ...]:
+        p = self.profile(profile)
+        return p.seeds if p.seeds is not None else self.seeds
+
+    def n_trials_for(self, profile: str | None) -> int:
+        assert self.search is not None
+        p = self.profile(profile)
+        return p.n_trials if p.n_trials is not None else self.search.n_trials
+
+    def study_name(self, profile: str | None) -> str:
+        name = profile or DEFAULT_PROFILE
+        self.profile(name)
+        return f"{self.name}@{name}"
+
+
+_TAGS = {"explicit_cell", "grid_cell", "int", "float", "choice"}
+
+
+def _field_path(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in _TAGS or str(part).startswith("function-"):
+            continue
+        else:
+            out += f".{part}" if out else str(part)
+    return out or "<root>"
+
+
+def _error(exc: ValidationError, *, source: str) -> SpecError:
+    err = exc.errors()[0]
+    field = _field_path(tuple(err["loc"]))
+    if err["type"] == "extra_forbidden":
+        message = "unknown key"
+    elif err["type"] == "union_tag_invalid":
+        message = "unknown kind"
+    else:
+        message = str(err["msg"]).removeprefix("Value error, ")
+    more = f" (and {len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
+    return SpecError(f"{source}: {field}: {message}{more}".replace("\n", " "), field=field)
+
+
+def parse_spec(raw: Any, *, source: str = "spec") -> SweepSpec:
+    """Validate a spec already loaded as Python data (``source`` names it in errors)."""
+    if not isinstance(raw, Mapping):
+        raise SpecError(f"{source}: expected a mapping at the top level")
+    try:
+        return SweepSpec.model_validate(dict(raw))
+    except ValidationError as exc:
+        raise _error(exc, source=source) from None
+
+
+def load_spec(path: str | Path) -> SweepSpec:
+    """Read and validate a spec YAML file (safe loader); errors name the file and field."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise SpecError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise SpecError(f"{path}: not valid YAML ({exc})".replace("\n", " ")) from None
+    return parse_spec(raw, source=str(path))
+
+
+def spec_hash(spec: SweepSpec, *, length: int = 12) -> str:
+    """A stable hash of the validated spec (defaults filled in), stored on the study."""
+    blob = json.dumps(spec.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:length]

@@ -1,0 +1,240 @@
+"""Where studies live: Optuna's RDB storage on SQLite (one host) or PostgreSQL (many).
+
+``open_storage(url)`` returns an ``RDBStorage`` with the heartbeat on, the stale-trial retry
+callback (``RetryHeartbeatStaleTrialCallback``) and, per backend:
+
+- **SQLite**: Optuna claims a WAITING trial by reading its state and then writing RUNNING in
+  one session; it relies on ``SELECT ... FOR UPDATE``, which SQLite ignores, and pysqlite
+  only takes the write lock at the first write, so two processes can both read WAITING and
+  both "win" the same trial (measured: 11 duplicate claims of 300 with three processes).
+  Every transaction therefore starts with ``BEGIN IMMEDIATE`` (SQLAlchemy's recipe for
+  serializable SQLite), which takes the write lock up front: read-then-write becomes atomic
+  across processes, for the claim, the stale-trial reaper and everything else. The file is
+  put in WAL mode with ``synchronous=NORMAL``: readers (optuna-dashboard) no longer block
+  writers, and a commit stops costing an fsync (4x fewer milliseconds per trial here; a power
+  cut may lose the last commits, never the file). SQLite is for one host only; using it
+  from several hosts (or over NFS) gets a warning.
+- **PostgreSQL** (``postgresql+psycopg://``): ``FOR UPDATE`` works; ``pool_pre_ping`` keeps
+  idle connections that a firewall dropped from failing a trial.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import socket
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from cops.sweep.spec import SpecError
+
+if TYPE_CHECKING:
+    import optuna
+
+__all__ = [
+    "DEFAULT_GRACE_PERIOD",
+    "DEFAULT_HEARTBEAT_INTERVAL",
+    "DEFAULT_MAX_RETRY",
+    "StorageError",
+    "default_runs_dir",
+    "default_storage_url",
+    "mask_url",
+    "open_storage",
+    "register_host",
+    "sqlite_path",
+    "storage_exists",
+]
+
+#: Seconds between heartbeats of a running trial, and before a silent one is failed and
+#: re-queued. The grace period must outlast anything that starves the heartbeat thread (a
+#: long checkpoint write, a data load holding the GIL).
+DEFAULT_HEARTBEAT_INTERVAL = 30
+DEFAULT_GRACE_PERIOD = 120
+#: Re-queues of one trial after its worker died (heartbeat stale), before it stays FAIL.
+DEFAULT_MAX_RETRY = 3
+
+_SQLITE_TIMEOUT_S = 60.0
+_NETWORK_FS = {"nfs", "nfs4", "cifs", "smb3", "smbfs", "fuse.sshfs", "9p", "lustre", "gpfs"}
+
+
+class StorageError(SpecError):
+    """A storage URL that cannot be used (bad scheme, unreachable): exit code 2 at the CLI."""
+
+
+def default_runs_dir() -> Path:
+    """``$COPS_RUNS_DIR`` or ``cops-runs`` under the working directory."""
+    return Path(os.environ.get("COPS_RUNS_DIR") or "cops-runs")
+
+
+def default_storage_url(runs_dir: Path | None = None) -> str:
+    """``$COPS_STORAGE`` or ``sqlite:///<runs dir>/optuna.db``."""
+    env = os.environ.get("COPS_STORAGE")
+    if env:
+        return env
+    return f"sqlite:///{(runs_dir or default_runs_dir()) / 'optuna.db'}"
+
+
+def mask_url(url: str) -> str:
+    """The URL with any password replaced by ``***``, for printing."""
+    try:
+        from sqlalchemy.engine import make_url
+
+        parsed = make_url(url)
+    except Exception:  # not an SQLAlchemy URL: mask anything that looks like user:pass@
+        head, sep, tail = url.partition("@")
+        if sep and "://" in head and ":" in head.split("://", 1)[1]:
+            scheme, cred = head.split("://", 1)
+            return f"{scheme}://{cred.split(':', 1)[0]}:***@{tail}"
+        return url
+    if parsed.password is None:
+        return url
+    return parsed.render_as_string(hide_password=True)
+
+
+def sqlite_path(url: str) -> Path | None:
+    """The database file of a ``sqlite:///`` URL, or None for another backend or in-memory."""
+    if not url.startswith("sqlite:"):
+        return None
+    from sqlalchemy.engine import make_url
+
+    database = make_url(url).database
+    if not database or database == ":memory:":
+        return None
+    return Path(database)
+
+
+def storage_exists(url: str) -> bool:
+    """False only for a SQLite file that does not exist yet (read-only commands create none)."""
+    path = sqlite_path(url)
+    return path is None or path.exists()
+
+
+def _engine_kwargs(url: str) -> dict[str, Any]:
+    if url.startswith("sqlite:"):
+        # isolation_level=None stops pysqlite's own deferred BEGIN; _begin_immediate issues
+        # the real one.
+        return {"connect_args": {"timeout": _SQLITE_TIMEOUT_S, "isolation_level": None}}
+    if url.startswith(("postgresql", "mysql")):
+        return {"pool_pre_ping": True, "pool_recycle": 1800}
+    return {}
+
+
+@contextlib.contextmanager
+def _file_lock(path: Path) -> Iterator[None]:
+    lock = path.with_name(path.name + ".lock")
+    with open(lock, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _begin_immediate(conn: Any) -> None:
+    conn.exec_driver_sql("BEGIN IMMEDIATE")
+
+
+def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
+    dbapi_connection.execute("PRAGMA journal_mode=WAL")  # persistent; a no-op once set
+    dbapi_connection.execute("PRAGMA synchronous=NORMAL")
+
+
+def open_storage(
+    url: str,
+    *,
+    heartbeat_interval: int | None = DEFAULT_HEARTBEAT_INTERVAL,
+    grace_period: int | None = DEFAULT_GRACE_PERIOD,
+    max_retry: int | None = DEFAULT_MAX_RETRY,
+    create: bool = True,
+) -> optuna.storages.RDBStorage:
+    """An Optuna RDB storage for ``url`` with heartbeat, stale-trial retry and safe claims.
+
+    ``create=False`` refuses to create a missing SQLite file (read-only commands). Raises
+    ``StorageError`` (one line, password masked) when the URL cannot be opened.
+    """
+    import optuna
+    import sqlalchemy
+    from optuna.storages import RetryHeartbeatStaleTrialCallback
+
+    if not url.startswith(("sqlite:", "postgresql", "mysql")):
+        raise StorageError(
+            f"storage: {mask_url(url)!r}: expected sqlite:///PATH or "
+            "postgresql+psycopg://USER@HOST/DB",
+            field="storage",
+        )
+    path = sqlite_path(url)
+    if path is not None:
+        if not create and not path.exists():
+            raise StorageError(f"storage: {path}: no such database", field="storage")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _warn_if_network_fs(path)
+    callback = (
+        RetryHeartbeatStaleTrialCallback(max_retry=max_retry)
+        if heartbeat_interval is not None
+        else None
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        try:
+            lock = _file_lock(path) if path is not None else contextlib.nullcontext()
+            with lock:  # two processes creating the same fresh SQLite file race on its tables
+                storage = optuna.storages.RDBStorage(
+                    url,
+                    engine_kwargs=_engine_kwargs(url),
+                    heartbeat_interval=heartbeat_interval,
+                    grace_period=grace_period,
+                    heartbeat_stale_trial_callback=callback,
+                )
+        except (sqlalchemy.exc.SQLAlchemyError, ImportError, ValueError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise StorageError(
+                f"storage: cannot open {mask_url(url)}: {first}", field="storage"
+            ) from None
+    if path is not None:
+        sqlalchemy.event.listen(storage.engine, "connect", _sqlite_pragmas)
+        sqlalchemy.event.listen(storage.engine, "begin", _begin_immediate)
+        storage.engine.dispose()  # reconnect, so that every pooled connection has the pragmas
+    return storage
+
+
+def register_host(study: optuna.Study, url: str) -> None:
+    """Record this host on the study and warn when a SQLite study is shared by several."""
+    host = socket.gethostname()
+    key = f"cops:host:{host}"
+    attrs = study.user_attrs
+    if key not in attrs:
+        study.set_user_attr(key, os.getpid())
+        attrs = {**attrs, key: os.getpid()}
+    hosts = sorted(k.removeprefix("cops:host:") for k in attrs if k.startswith("cops:host:"))
+    if sqlite_path(url) is not None and len(hosts) > 1:
+        warnings.warn(
+            f"study {study.study_name} on SQLite is used from several hosts ({', '.join(hosts)}):"
+            " SQLite locking is not safe across machines; use postgresql+psycopg:// instead",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+
+
+def _warn_if_network_fs(path: Path) -> None:
+    try:
+        mounts = Path("/proc/mounts").read_text().splitlines()
+    except OSError:
+        return
+    target = str(path.resolve().parent)
+    best, fstype = "", ""
+    for line in mounts:
+        parts = line.split()
+        if len(parts) < 3 or len(parts[1]) <= len(best):
+            continue
+        if target == parts[1] or target.startswith(parts[1].rstrip("/") + "/"):
+            best, fstype = parts[1], parts[2]
+    if fstype in _NETWORK_FS:
+        warnings.warn(
+            f"{path} is on a network file system ({fstype}): SQLite locking is unreliable "
+            "there; use postgresql+psycopg:// for workers on several hosts",
+            RuntimeWarning,
+            stacklevel=3,
+        )

@@ -1,0 +1,300 @@
+"""MLflow tracking of a sweep: one experiment per study, a parent run, a child run per trial.
+
+Runs are created by ``cops`` through ``MlflowClient`` with explicit ids (never the fluent,
+process-global API) and handed to Lightning's ``MLFlowLogger(run_id=..., tracking_uri=...)``.
+The default store is ``sqlite:///<runs dir>/mlflow.db`` with artifacts in
+``<runs dir>/mlartifacts/``; the ``./mlruns`` file store is never used (MLflow 3.13+ refuses
+it, and Lightning falls back to it when no URI is given).
+
+Every child run carries the ``cops.*`` tags of ``cops.sweep.schema``; its state tag
+(``cops.state``) is Optuna's, because Lightning finalizes a pruned run as FAILED: a pruned
+trial ends FINISHED here with ``cops.state=PRUNED``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import functools
+import os
+import subprocess
+import time
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from cops.sweep import schema
+from cops.sweep.spec import SpecError
+from cops.sweep.storage import default_runs_dir, mask_url, sqlite_path
+
+if TYPE_CHECKING:
+    from mlflow.tracking import MlflowClient
+
+__all__ = [
+    "RUN_STATUS",
+    "Tracker",
+    "TrackingError",
+    "default_tracking_uri",
+    "git_sha",
+]
+
+#: MLflow run status for each final Optuna state (PRUNED is a normal end, not a failure).
+RUN_STATUS = {"COMPLETE": "FINISHED", "PRUNED": "FINISHED", "FAIL": "FAILED"}
+
+_PARAM_BATCH = 100  # MLflow's LogBatch limit for params
+_METRIC_BATCH = 1000
+_TAG_LIMIT = 1000  # characters kept of a tag value such as an error message
+
+
+class TrackingError(SpecError):
+    """A tracking URI that cannot be used: exit code 2 at the CLI."""
+
+
+def default_tracking_uri(runs_dir: Path | None = None) -> str:
+    """``$MLFLOW_TRACKING_URI`` or ``sqlite:///<runs dir>/mlflow.db``."""
+    env = os.environ.get("MLFLOW_TRACKING_URI")
+    if env:
+        return env
+    return f"sqlite:///{(runs_dir or default_runs_dir()) / 'mlflow.db'}"
+
+
+@functools.cache
+def git_sha() -> str:
+    """The commit of the cops source tree that runs (``unknown`` outside a git checkout)."""
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else "unknown"
+
+
+def _param_value(value: Any) -> str:
+    # Exactly how Lightning's MLFlowLogger writes a param, so that a training loop logging the
+    # same key never conflicts (MLflow params are immutable).
+    return str(value)[:250]
+
+
+@contextlib.contextmanager
+def _sqlite_lock(uri: str) -> Iterator[None]:
+    path = sqlite_path(uri)
+    if path is None:
+        yield
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+class Tracker:
+    """The MLflow side of one study, through an ``MlflowClient`` bound to ``uri``."""
+
+    def __init__(self, uri: str, *, study: str, profile: str) -> None:
+        if uri.startswith("file:") or uri.rstrip("/").endswith("mlruns"):
+            raise TrackingError(
+                f"tracking-uri: {uri!r}: the ./mlruns file store is not supported; "
+                "use sqlite:///PATH/mlflow.db or http://HOST:PORT",
+                field="tracking_uri",
+            )
+        if not uri.startswith(("sqlite:", "http:", "https:", "postgresql", "mysql", "databricks")):
+            raise TrackingError(
+                f"tracking-uri: {mask_url(uri)!r}: expected sqlite:///PATH, http(s)://HOST:PORT "
+                "or a database URL",
+                field="tracking_uri",
+            )
+        self.uri = uri
+        self.study = study
+        self.profile = profile
+        self._client: MlflowClient | None = None
+        self.experiment_id: str | None = None
+        self.parent_run_id: str | None = None
+
+    @property
+    def client(self) -> MlflowClient:
+        if self._client is None:
+            from mlflow.tracking import MlflowClient
+
+            # The first client of a fresh SQLite store runs its migrations: two processes
+            # doing that at once collide ("duplicate column"), hence the lock.
+            with _sqlite_lock(self.uri):
+                client = MlflowClient(tracking_uri=self.uri)
+                client.search_experiments(max_results=1)  # forces the store to initialise
+            self._client = client
+        return self._client
+
+    def artifact_location(self) -> str | None:
+        path = sqlite_path(self.uri)
+        if path is None:
+            return None  # a tracking server decides where artifacts go
+        return (path.resolve().parent / "mlartifacts" / self.study).as_uri()
+
+    # -- study level ---------------------------------------------------------------------------
+
+    def ensure_study(self, *, description: str = "", tags: Mapping[str, str] | None = None) -> str:
+        """Create (or find) the study's experiment and parent run; returns the parent run id."""
+        from mlflow.exceptions import MlflowException
+
+        client = self.client
+        with _sqlite_lock(self.uri):
+            exp = client.get_experiment_by_name(self.study)
+            if exp is None:
+                try:
+                    exp_id = client.create_experiment(
+                        self.study,
+                        artifact_location=self.artifact_location(),
+                        tags={schema.TAG_STUDY: self.study, schema.TAG_PROFILE: self.profile},
+                    )
+                except MlflowException:  # created by another process meanwhile
+                    exp = client.get_experiment_by_name(self.study)
+                    if exp is None:
+                        raise
+                    exp_id = exp.experiment_id
+            elif exp.lifecycle_stage == "deleted":
+                raise TrackingError(
+                    f"tracking: experiment {self.study!r} is deleted in {mask_url(self.uri)}; "
+                    "restore it (mlflow experiments restore) or remove it for good",
+                    field="tracking_uri",
+                )
+            else:
+                exp_id = exp.experiment_id
+            self.experiment_id = exp_id
+            runs = client.search_runs(
+                [exp_id],
+                filter_string=f"tags.`{schema.TAG_ROLE}` = 'study'",
+                max_results=1,
+                order_by=["attributes.start_time ASC"],
+            )
+            if runs:
+                self.parent_run_id = runs[0].info.run_id
+            else:
+                run = client.create_run(
+                    exp_id,
+                    run_name=self.study,
+                    tags={
+                        schema.TAG_ROLE: "study",
+                        schema.TAG_STUDY: self.study,
+                        schema.TAG_PROFILE: self.profile,
+                        schema.TAG_GIT_SHA: git_sha(),
+                        "mlflow.note.content": description,
+                        **(tags or {}),
+                    },
+                )
+                self.parent_run_id = run.info.run_id
+        return self.parent_run_id
+
+    def set_parent_status(self, status: str) -> None:
+        if self.parent_run_id is None:
+            return
+        if status == "RUNNING":
+            self.client.update_run(self.parent_run_id, status="RUNNING")
+        else:
+            self.client.set_terminated(self.parent_run_id, status=status)
+
+    # -- trial level ---------------------------------------------------------------------------
+
+    def start_trial(
+        self,
+        *,
+        run_name: str,
+        tags: Mapping[str, Any],
+        params: Mapping[str, Any],
+    ) -> str:
+        """Create a child run with ``tags`` and the flattened config as params; its id."""
+        from mlflow.entities import Param
+
+        if self.experiment_id is None or self.parent_run_id is None:
+            self.ensure_study()
+        assert self.experiment_id is not None and self.parent_run_id is not None
+        all_tags = {
+            "mlflow.parentRunId": self.parent_run_id,
+            schema.TAG_ROLE: "trial",
+            schema.TAG_STUDY: self.study,
+            schema.TAG_PROFILE: self.profile,
+            schema.TAG_STATE: "RUNNING",
+            schema.TAG_GIT_SHA: git_sha(),
+            **{k: str(v) for k, v in tags.items()},
+        }
+        run = self.client.create_run(self.experiment_id, run_name=run_name, tags=all_tags)
+        items = [Param(k, _param_value(v)) for k, v in params.items()]
+        for i in range(0, len(items), _PARAM_BATCH):
+            self.client.log_batch(run.info.run_id, params=items[i : i + _PARAM_BATCH])
+        return str(run.info.run_id)
+
+    def finish_trial(
+        self,
+        run_id: str,
+        *,
+        state: str,
+        status: str | None = None,
+        metrics: Mapping[str, float] | None = None,
+        tags: Mapping[str, Any] | None = None,
+        artifacts: Path | None = None,
+        error: str | None = None,
+        traceback_text: str | None = None,
+    ) -> None:
+        """Log the final metrics, the state tag and the artifacts; end the run.
+
+        ``artifacts`` is a trial's checkpoint folder: its ``config.yaml``, ``best.ckpt`` and
+        ``panels/*.png`` are logged when present. ``state`` is the Optuna state; the run's
+        status follows it (``RUN_STATUS``) unless ``status`` is given (KILLED for a trial a
+        signal stopped).
+        """
+        from mlflow.entities import Metric, RunTag
+
+        client = self.client
+        now = int(time.time() * 1000)
+        metric_items = [Metric(k, float(v), now, 0) for k, v in (metrics or {}).items()]
+        tag_items = [RunTag(schema.TAG_STATE, state)]
+        tag_items += [RunTag(k, str(v)) for k, v in (tags or {}).items()]
+        if error:
+            tag_items.append(RunTag("cops.error", error[:_TAG_LIMIT]))
+        client.log_batch(run_id, metrics=metric_items[:_METRIC_BATCH], tags=tag_items)
+        for i in range(_METRIC_BATCH, len(metric_items), _METRIC_BATCH):
+            client.log_batch(run_id, metrics=metric_items[i : i + _METRIC_BATCH])
+        if traceback_text:
+            client.log_text(run_id, traceback_text, "error.txt")
+        if artifacts is not None:
+            self._log_artifacts(run_id, artifacts)
+        client.set_terminated(run_id, status=status or RUN_STATUS.get(state, "KILLED"))
+
+    def _log_artifacts(self, run_id: str, folder: Path) -> None:
+        client = self.client
+        config = folder / "config.yaml"
+        if config.is_file():
+            client.log_artifact(run_id, str(config))
+        best = folder / "best.ckpt"
+        if best.is_file():
+            client.log_artifact(run_id, str(best), artifact_path="checkpoints")
+        panels = folder / "panels"
+        if panels.is_dir():
+            for png in sorted(panels.glob("*.png")):
+                client.log_artifact(run_id, str(png), artifact_path="panels")
+
+    def mark(self, run_id: str, *, state: str, status: str, error: str | None = None) -> None:
+        """Correct a run's end state (a pruned run Lightning marked FAILED, a dead worker's)."""
+        from mlflow.entities import RunTag
+
+        tags = [RunTag(schema.TAG_STATE, state)]
+        if error:
+            tags.append(RunTag("cops.error", error[:_TAG_LIMIT]))
+        self.client.log_batch(run_id, tags=tags)
+        self.client.set_terminated(run_id, status=status)
+
+    def run_status(self, run_id: str) -> str | None:
+        from mlflow.exceptions import MlflowException
+
+        try:
+            return str(self.client.get_run(run_id).info.status)
+        except MlflowException:
+            return None

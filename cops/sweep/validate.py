@@ -1,0 +1,64 @@
+"""``cops-sweep validate``: check a spec completely, run nothing, create nothing.
+
+Every profile's every cell must resolve to a valid TrainConfig (unknown keys, bad values and
+unregistered networks are named), every distinct network must build with its options, and
+search spaces must resolve at their bounds and choices. No storage, tracking store or folder
+is opened.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from cops.sweep.spec import load_spec
+from cops.sweep.study import Sweep
+
+__all__ = ["ProfileSummary", "ValidationReport", "validate_spec"]
+
+
+@dataclass(frozen=True)
+class ProfileSummary:
+    profile: str
+    study: str
+    cells: int
+    seeds: int
+    trials: int
+
+
+@dataclass(frozen=True)
+class ValidationReport:
+    path: Path
+    name: str
+    mode: str
+    profiles: Sequence[ProfileSummary]
+
+    def __str__(self) -> str:
+        parts = [
+            f"{p.profile} ({p.trials} trials"
+            + (f": {p.cells} cells x {p.seeds} seeds)" if self.mode == "grid" else ")")
+            for p in self.profiles
+        ]
+        return f"ok  {self.path}: {self.name} ({self.mode}); profiles: " + ", ".join(parts)
+
+
+def validate_spec(path: str | Path, *, profiles: Sequence[str] | None = None) -> ValidationReport:
+    """Validate ``path`` under ``profiles`` (default: all); raises ``SpecError`` (one line)."""
+    path = Path(path)
+    spec = load_spec(path)
+    names = list(profiles) if profiles else list(spec.profiles)
+    summaries = []
+    for name in names:
+        sweep = Sweep(spec, path=path, profile=name)
+        sweep.check()
+        summaries.append(
+            ProfileSummary(
+                profile=name,
+                study=sweep.name,
+                cells=len(sweep.resolved_cells()),
+                seeds=len(sweep.seeds),
+                trials=sweep.expected(),
+            )
+        )
+    return ValidationReport(path=path, name=spec.name, mode=spec.mode, profiles=summaries)

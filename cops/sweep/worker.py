@@ -1,0 +1,415 @@
+"""A worker: claim a WAITING trial, run it, record it, repeat.
+
+The loop is ours rather than ``study.optimize`` because ``optimize`` creates a new trial
+whenever none is waiting, which a grid must never do. It keeps optimize's guarantees:
+
+- before each claim it calls ``optuna.storages.fail_stale_trials``: RUNNING trials whose
+  heartbeat went silent (a worker killed with SIGKILL, a lost node) become FAIL, and the
+  storage's ``RetryHeartbeatStaleTrialCallback`` re-queues each as a WAITING copy;
+- while a trial runs, a thread records its heartbeat every ``heartbeat_interval`` seconds;
+- the claim is atomic (``storage.py``), so each WAITING trial runs in exactly one worker.
+
+Outcomes: the objective returns -> COMPLETE with the objective metric as value;
+``TrialPruned`` -> PRUNED (its MLflow run FINISHED, ``cops.state=PRUNED``); any other
+exception -> FAIL with the error in the trial's user attrs and on the MLflow run, and the
+worker goes on; SIGINT/SIGTERM -> the trial is FAIL'ed and re-queued at once (no heartbeat
+wait), its run KILLED, and the worker stops. Checkpoints live in a folder keyed by cell and
+seed, so every retry resumes from the last epoch of any earlier attempt.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import signal
+import socket
+import threading
+import time
+import traceback
+import warnings
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
+from types import FrameType
+from typing import TYPE_CHECKING, Any
+
+from cops.config import flatten
+from cops.sweep import schema
+from cops.sweep.objectives import Objective, TrialContext, fit_objective, read_checkpoint_epoch
+from cops.sweep.storage import register_host
+from cops.sweep.study import StaleTrialError, Sweep, TrialSetup
+from cops.sweep.tracking import Tracker, git_sha
+
+if TYPE_CHECKING:
+    import optuna
+
+__all__ = ["Interrupted", "TrialOutcome", "WorkerReport", "claim_next", "run_worker"]
+
+
+class Interrupted(BaseException):
+    """SIGTERM/SIGINT in a worker: finish the bookkeeping of the current trial, then stop."""
+
+
+@dataclass(frozen=True)
+class TrialOutcome:
+    number: int
+    label: str
+    seed: int | None
+    state: str
+    value: float | None
+    seconds: float
+    error: str | None = None
+
+
+@dataclass
+class WorkerReport:
+    """What one ``run_worker`` call did."""
+
+    outcomes: list[TrialOutcome]
+
+    def count(self, state: str) -> int:
+        return sum(1 for o in self.outcomes if o.state == state)
+
+
+def claim_next(study: optuna.Study) -> int | None:
+    """Atomically move the oldest WAITING trial to RUNNING; its trial id, or None."""
+    from optuna.exceptions import UpdateFinishedTrialError
+    from optuna.trial import TrialState
+
+    storage = study._storage
+    for t in study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
+        try:
+            if storage.set_trial_state_values(t._trial_id, state=TrialState.RUNNING):
+                return int(t._trial_id)
+        except UpdateFinishedTrialError:
+            continue
+    return None
+
+
+class _Heartbeat:
+    """Records a trial's heartbeat every ``interval`` s in a thread, from the claim on."""
+
+    def __init__(self, storage: Any, trial_id: int, interval: int | None) -> None:
+        self.storage, self.trial_id, self.interval = storage, trial_id, interval
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def __enter__(self) -> _Heartbeat:
+        if self.interval is not None:
+            self.storage.record_heartbeat(self.trial_id)  # before anything can hang
+            self._thread = threading.Thread(target=self._beat, daemon=True, name="heartbeat")
+            self._thread.start()
+        return self
+
+    def _beat(self) -> None:
+        assert self.interval is not None
+        while not self._stop.wait(self.interval):
+            try:
+                self.storage.record_heartbeat(self.trial_id)
+            except Exception as exc:  # "database is locked" and the like: try next beat
+                warnings.warn(f"heartbeat of trial id {self.trial_id}: {exc}", stacklevel=1)
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+
+
+@contextlib.contextmanager
+def _signals_interrupt() -> Iterator[None]:
+    """SIGTERM and SIGINT raise ``Interrupted`` once (Lightning turns a KeyboardInterrupt into
+    ``SystemExit``; a second signal during the bookkeeping is ignored)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    fired = False
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        nonlocal fired
+        if fired:
+            return
+        fired = True
+        raise Interrupted(signal.Signals(signum).name)
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().replace("\n", " ")
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _finite(value: Any) -> bool:
+    return isinstance(value, int | float) and math.isfinite(float(value))
+
+
+def run_worker(
+    sweep: Sweep,
+    *,
+    objective: Objective = fit_objective,
+    options: Mapping[str, Any] | None = None,
+    forever: bool = False,
+    poll_interval: float = 2.0,
+    max_trials: int | None = None,
+    on_outcome: Callable[[TrialOutcome], None] | None = None,
+) -> WorkerReport:
+    """Run trials of ``sweep`` until none is WAITING or RUNNING (``forever``: keep polling).
+
+    A trial RUNNING in another worker may still come back (its worker may die and the trial
+    be re-queued once its heartbeat is stale), so the worker waits for those too. ``options``
+    go to the objective (``TrialContext.options``). Raises ``SpecError`` when the study does
+    not exist (enqueue it with ``cops-sweep run SPEC --workers 0``) and ``KeyboardInterrupt``
+    after a signal.
+    """
+    import optuna
+
+    study = sweep.study()
+    if study is None:
+        raise StaleTrialError(
+            f"no study {sweep.name} in {sweep.storage_url}; enqueue it first with "
+            f"`cops-sweep run {sweep.source} --profile {sweep.profile} --workers 0`"
+        )
+    register_host(study, sweep.storage_url)
+    if study.user_attrs.get("spec_hash") not in (None, sweep.spec_hash):
+        warnings.warn(
+            f"{sweep.source} differs from the spec {sweep.name} was enqueued with; trials whose "
+            "cells changed will fail as stale (re-run `cops-sweep run` to re-enqueue)",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+    tracker = Tracker(sweep.tracking_uri, study=sweep.name, profile=sweep.profile)
+    tracker.ensure_study(description=sweep.spec.description)
+    report = WorkerReport(outcomes=[])
+    with _signals_interrupt():
+        try:
+            while max_trials is None or len(report.outcomes) < max_trials:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                    optuna.storages.fail_stale_trials(study)
+                trial_id = claim_next(study)
+                if trial_id is None:
+                    running = study.get_trials(
+                        deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)
+                    )
+                    if not forever and not running:
+                        break
+                    time.sleep(poll_interval)
+                    continue
+                outcome = _run_trial(sweep, study, trial_id, tracker, objective, options or {})
+                report.outcomes.append(outcome)
+                if on_outcome is not None:
+                    on_outcome(outcome)
+        except Interrupted as exc:
+            raise KeyboardInterrupt(str(exc)) from None
+    return report
+
+
+def _run_trial(
+    sweep: Sweep,
+    study: optuna.Study,
+    trial_id: int,
+    tracker: Tracker,
+    objective: Objective,
+    options: Mapping[str, Any],
+) -> TrialOutcome:
+    import optuna
+    from optuna.trial import TrialState
+
+    storage = study._storage
+    started = time.perf_counter()
+    with _Heartbeat(storage, trial_id, sweep.heartbeat_interval):
+        number = storage.get_trial(trial_id).number
+        sweep.reseed_sampler(study, number)
+        trial = optuna.Trial(study, trial_id)
+        frozen = storage.get_trial(trial_id)
+        _reconcile_retry(frozen, tracker, storage, trial_id)
+        setup: TrialSetup | None = None
+        run_id: str | None = None
+        metrics: dict[str, float] = {}
+        error: str | None = None  # FAIL: the one-line error; PRUNED: the pruner's note
+        trace: str | None = None
+        state = TrialState.FAIL
+        value: float | None = None
+        fit_seconds = 0.0
+        interrupted: BaseException | None = None
+        try:
+            setup = sweep.setup_trial(trial)
+            ckpt_dir = sweep.ckpt_dir(setup.cell_id, setup.seed)
+            last_epoch = read_checkpoint_epoch(ckpt_dir / "last.ckpt")
+            resume = None if last_epoch is None else last_epoch + 1
+            attrs: dict[str, Any] = {"git_sha": git_sha(), "host": socket.gethostname()}
+            if resume is not None:
+                attrs["resume_epoch"] = resume
+            if sweep.is_search:
+                attrs.update(
+                    study=sweep.name,
+                    profile=sweep.profile,
+                    cell=setup.cell_id,
+                    label=setup.label,
+                    seed=setup.seed,
+                    config_hash=_hash(setup),
+                    params={**setup.overrides, "seed": setup.seed},
+                )
+            run_id = tracker.start_trial(
+                run_name=f"{setup.label} s{setup.seed} #{number}",
+                tags={
+                    schema.TAG_CELL: setup.cell_id,
+                    schema.TAG_LABEL: setup.label,
+                    schema.TAG_SEED: setup.seed,
+                    schema.TAG_TRIAL: number,
+                    schema.TAG_CONFIG_HASH: _hash(setup),
+                    **({} if resume is None else {"cops.resume_epoch": resume}),
+                },
+                params=flatten(setup.config),
+            )
+            attrs["run_id"] = run_id
+            for key, v in attrs.items():
+                trial.set_user_attr(key, v)
+            ctx = TrialContext(
+                study=sweep.name,
+                profile=sweep.profile,
+                number=number,
+                label=setup.label,
+                cell_id=setup.cell_id,
+                seed=setup.seed,
+                config=setup.config,
+                ckpt_dir=ckpt_dir,
+                run_id=run_id,
+                tracking_uri=tracker.uri,
+                resume_epoch=resume,
+                monitor=sweep.monitor,
+                options=options,
+                trial=trial,
+            )
+            t0 = time.perf_counter()
+            try:
+                result = objective(ctx)
+            finally:
+                fit_seconds = time.perf_counter() - t0
+            metrics = {k: float(v) for k, v in result.items() if _finite(v)}
+            key = sweep.spec.objective.metric
+            if key not in metrics:
+                raise KeyError(
+                    f"objective metric {key!r} missing or not finite in the trial's metrics "
+                    f"(got {sorted(result)[:8]})"
+                )
+            value = metrics[key]
+            state = TrialState.COMPLETE
+        except optuna.TrialPruned as exc:
+            state, error = TrialState.PRUNED, str(exc) or "pruned"
+        except (KeyboardInterrupt, SystemExit, Interrupted) as exc:
+            interrupted = exc
+            state, error = TrialState.FAIL, f"interrupted ({_one_line(exc)})"
+        except Exception as exc:
+            state, error, trace = TrialState.FAIL, _one_line(exc), traceback.format_exc()
+    seconds = time.perf_counter() - started
+    final: dict[str, Any] = {"metrics": metrics, "fit_seconds": round(fit_seconds, 3)}
+    if state == TrialState.FAIL:
+        final["error"] = error
+    elif state == TrialState.PRUNED:
+        final["pruned"] = error
+    recorded = _record(study, trial_id, state, value, final)
+    if interrupted is not None and recorded:
+        _requeue(study, trial_id)
+    if run_id is not None and setup is not None:
+        try:
+            tracker.finish_trial(
+                run_id,
+                state=state.name if recorded else "FAIL",
+                status="KILLED" if interrupted is not None else None,
+                metrics=metrics,
+                artifacts=sweep.ckpt_dir(setup.cell_id, setup.seed),
+                error=error if state == TrialState.FAIL else None,
+                traceback_text=trace,
+                tags={"cops.fit_seconds": f"{fit_seconds:.3f}"},
+            )
+        except Exception as exc:  # tracking is best effort; the Optuna record is the truth
+            warnings.warn(f"trial {number}: MLflow: {_one_line(exc)}", stacklevel=1)
+    outcome = TrialOutcome(
+        number=number,
+        label=setup.label if setup else "?",
+        seed=setup.seed if setup else None,
+        state=state.name if recorded else "LOST",
+        value=value,
+        seconds=seconds,
+        error=error if state != TrialState.PRUNED else None,
+    )
+    if interrupted is not None:
+        raise Interrupted(str(interrupted))
+    return outcome
+
+
+def _hash(setup: TrialSetup) -> str:
+    from cops.sweep.cells import trial_hash
+
+    return trial_hash(setup.config)
+
+
+def _record(
+    study: optuna.Study,
+    trial_id: int,
+    state: Any,
+    value: float | None,
+    attrs: Mapping[str, Any],
+) -> bool:
+    """Store the outcome; False when another worker already declared this trial stale."""
+    from optuna.exceptions import UpdateFinishedTrialError
+    from optuna.trial import TrialState
+
+    storage = study._storage
+    try:
+        for key, v in attrs.items():
+            storage.set_trial_user_attr(trial_id, key, v)
+        values = [value] if state == TrialState.COMPLETE and value is not None else None
+        return bool(storage.set_trial_state_values(trial_id, state=state, values=values))
+    except UpdateFinishedTrialError:
+        warnings.warn(
+            f"trial id {trial_id} was failed as stale by another worker while it ran "
+            "(heartbeat starved?); its retry counts, this result is only in MLflow",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return False
+
+
+def _requeue(study: optuna.Study, trial_id: int) -> None:
+    """Re-queue an interrupted trial now, as the heartbeat retry would after the grace period."""
+    from optuna.storages import RetryHeartbeatStaleTrialCallback
+
+    RetryHeartbeatStaleTrialCallback()(study, study._storage.get_trial(trial_id))
+
+
+def _reconcile_retry(frozen: Any, tracker: Tracker, storage: Any, trial_id: int) -> None:
+    """A retried trial inherits the dead attempt's user attrs: end that attempt's MLflow run
+    (it stayed RUNNING, MLflow has no heartbeat) and clear the inherited outcome."""
+    if "failed_trial" not in frozen.system_attrs:
+        return
+    old_run = frozen.user_attrs.get("run_id")
+    if old_run and tracker.run_status(old_run) == "RUNNING":
+        with contextlib.suppress(Exception):
+            tracker.mark(
+                old_run,
+                state="FAIL",
+                status="FAILED",
+                error="worker lost (heartbeat stale); retried as a new trial",
+            )
+    for key in ("error", "metrics", "run_id", "pruned"):
+        if key in frozen.user_attrs:
+            storage.set_trial_user_attr(trial_id, key, None)
+
+
+def worker_env(workers: int) -> dict[str, str]:
+    """Environment for one of ``workers`` local worker processes: CPU threads split evenly
+    (unless the user pinned them), so N trainings do not fight over every core."""
+    env = dict(os.environ)
+    if "OMP_NUM_THREADS" not in env:
+        threads = max(1, (os.cpu_count() or 1) // max(1, workers))
+        env["OMP_NUM_THREADS"] = str(threads)
+        env["MKL_NUM_THREADS"] = str(threads)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
