@@ -38,3 +38,44 @@ profiles:
   synthetic:
     description: the same grid on the synthetic MS2 set with tiny networks, minutes on a CPU
     preset: synthetic
+
+# The table this sweep regenerates (cops.tables.TableSpec; `cops-sweep table`). Key columns,
+# groups and conditions refer to the cells' resolved config; `paper` names the paper's CSV.
+table:
+  caption: Performance comparisons of the index number n and maximum margin psi_max in depth-aware contrastive learning (NLSPN ResNet-18, MS2 thermal).
+  paper: ablation_contr.csv
+  key_title: Method
+  metric_title: Metrics
+  columns:
+    - id: loss
+      title: Loss objectives
+      key: loss.contrastive.enabled
+      merge: true
+      values:
+        false: {text: L_base, latex: "$L_{base}$", csv: L_base}
+        true: {text: L_base + L_contr, latex: "$L_{base} + L_{contr}$", csv: L_base+L_contr}
+    - id: n
+      title: {text: n, latex: "$n$"}
+      key: loss.contrastive.n
+      when: {loss.contrastive.enabled: true}
+    - id: psi_max
+      title: {text: ψ_max, latex: "$\\psi_{max}$"}
+      key: loss.contrastive.psi_max
+      when: {loss.contrastive.enabled: true}
+  metrics: [rmse, mae]
+  baseline: {loss.contrastive.enabled: false}
+  plots:
+    - kind: line
+      x: loss.contrastive.n
+      x_label: n (samples per pseudo-class)
+      where: {loss.contrastive.enabled: true, loss.contrastive.psi_max: null}
+      metrics: [rmse]
+      references: [{where: {loss.contrastive.enabled: false}, label: L_base}]
+    - kind: line
+      x: loss.contrastive.psi_max
+      x_label: psi_max (upper class margin)
+      where: {loss.contrastive.enabled: true, loss.contrastive.n: 60}
+      metrics: [rmse]
+      references:
+        - {where: {loss.contrastive.enabled: false}, label: L_base}
+        - {where: {loss.contrastive.enabled: true, loss.contrastive.n: 60, loss.contrastive.psi_max: null}, label: no psi_max}

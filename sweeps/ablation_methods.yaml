@@ -37,3 +37,19 @@ profiles:
   synthetic:
     description: the same cells on the synthetic MS2 set with tiny networks, minutes on a CPU
     preset: synthetic
+
+# The table this sweep regenerates (cops.tables.TableSpec; `cops-sweep table`). Key columns,
+# groups and conditions refer to the cells' resolved config; `paper` names the paper's CSV.
+table:
+  caption: Performance comparison of the combinations of the proposed losses on NLSPN (ResNet-34, MS2 thermal).
+  paper: ablation_methods.csv
+  columns:
+    - id: network
+      title: {text: Method (L_base), latex: "Method ($L_{base}$)"}
+      key: network.name
+      merge: true
+      values: {nlspn: NLSPN (ResNet-34)}
+    - {id: l_contr, title: {text: L_contr, latex: "$L_{contr}$"}, key: loss.contrastive.enabled, check: true}
+    - {id: l_si, title: {text: L_SI, latex: "$L_{SI}$"}, key: loss.scale_invariant.enabled, check: true}
+  metrics: [rmse, mae]
+  baseline: {loss.contrastive.enabled: false, loss.scale_invariant.enabled: false}

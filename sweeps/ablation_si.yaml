@@ -33,3 +33,35 @@ profiles:
   synthetic:
     description: the same grid on the synthetic MS2 set with tiny networks, minutes on a CPU
     preset: synthetic
+
+# The table this sweep regenerates (cops.tables.TableSpec; `cops-sweep table`). Key columns,
+# groups and conditions refer to the cells' resolved config; `paper` names the paper's CSV.
+table:
+  caption: Performance comparison of the random sampling ratio alpha in pseudo-depth supervision (NLSPN ResNet-18, MS2 thermal).
+  paper: ablation_si.csv
+  key_title: Method
+  metric_title: Metrics
+  columns:
+    - id: loss
+      title: Loss objectives
+      key: loss.scale_invariant.enabled
+      merge: true
+      values:
+        false: {text: L_base, latex: "$L_{base}$", csv: L_base}
+        true: {text: L_base + L_SI, latex: "$L_{base} + L_{SI}$", csv: L_base+L_SI}
+    - id: alpha
+      title: {text: α, latex: "$\\alpha$"}
+      key: loss.scale_invariant.alpha
+      when: {loss.scale_invariant.enabled: true}
+      decimals: 2
+  metrics: [rmse, mae]
+  baseline: {loss.scale_invariant.enabled: false}
+  plots:
+    - kind: line
+      x: loss.scale_invariant.alpha
+      x_label: alpha (sampled fraction of pseudo-depth pixels)
+      where: {loss.scale_invariant.enabled: true}
+      metrics: [rmse]
+      references:
+        - {where: {loss.scale_invariant.enabled: false}, label: L_base}
+        - {where: {loss.scale_invariant.enabled: true, loss.scale_invariant.alpha: null}, label: all pixels}

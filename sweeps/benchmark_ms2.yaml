@@ -25,3 +25,39 @@ profiles:
   synthetic:
     description: the same grid on the synthetic MS2 set with tiny networks, minutes on a CPU
     preset: synthetic
+
+# The table this sweep regenerates (cops.tables.TableSpec; `cops-sweep table`). Key columns,
+# groups and conditions refer to the cells' resolved config; `paper` names the paper's CSV.
+table:
+  caption: Depth completion results on the evaluation set of the MS2 dataset.
+  paper: ms2_benchmark.csv
+  columns:
+    - id: method
+      title: Methods
+      key: network.name
+      merge: true
+      values:
+        cspn: CSPN
+        s2d: S2D
+        nlspn: NLSPN
+        guidenet: GuideNet
+        dyspn: DySPN
+        completionformer: CompletionFormer
+        lrru: LRRU
+        bpnet: BP-Net
+  conditions:
+    id: testset
+    title: TestSet
+    values:
+      - {value: day, text: Day}
+      - {value: night, text: Night}
+      - {value: rain, text: Rain}
+      - {value: all, text: Average, shade: true}
+  groups:
+    - {id: thr, text: Thermal + LiDAR, where: {data.modality: thermal}}
+    - {id: rgb, text: RGB + LiDAR, where: {data.modality: rgb}}
+  metrics: [rmse, mae, irmse, imae]
+  highlight_conditions: [all]
+  plots:
+    - {kind: bars, metrics: [rmse]}
+    - {kind: bars, metrics: [mae]}

@@ -33,3 +33,37 @@ profiles:
     overrides:
       data.root: cops-runs/data/synthetic-vivid
       data.synthesize.preset: vivid
+
+# The table this sweep regenerates (cops.tables.TableSpec; `cops-sweep table`). Key columns,
+# groups and conditions refer to the cells' resolved config; `paper` names the paper's CSV.
+table:
+  caption: Depth completion results on the evaluation set of the ViViD dataset.
+  paper: vivid_benchmark.csv
+  columns:
+    - id: method
+      title: Methods
+      key: network.name
+      merge: true
+      values:
+        cspn: CSPN
+        s2d: S2D
+        nlspn: NLSPN
+        guidenet: GuideNet
+        dyspn: DySPN
+        completionformer: CompletionFormer
+        lrru: LRRU
+  conditions:
+    id: testset
+    title: TestSet
+    values:
+      - {value: bright, text: Indoor-bright}
+      - {value: dark, text: Indoor-dark}
+      - {value: all, text: Average, shade: true}
+  groups:
+    - {id: thr, text: Thermal + LiDAR, where: {data.modality: thermal}}
+    - {id: rgb, text: RGB + LiDAR, where: {data.modality: rgb}}
+  metrics: [rmse, mae, irmse, imae]
+  highlight_conditions: [all]
+  plots:
+    - {kind: bars, metrics: [rmse]}
+    - {kind: bars, metrics: [mae]}

@@ -44,3 +44,33 @@ profiles:
         overrides:
           data.root: cops-runs/data/synthetic-vivid
           data.synthesize.preset: vivid
+
+# The table this sweep regenerates (cops.tables.TableSpec; `cops-sweep table`). Key columns,
+# groups and conditions refer to the cells' resolved config; `paper` names the paper's CSV.
+table:
+  caption: COPS integrated with NLSPN, GuideNet and LRRU on the MS2 and ViViD datasets.
+  paper: cops_vs_baseline.csv
+  blocks:
+    id: dataset
+    title: Dataset
+    key: data.dataset
+    values: {ms2: {text: MS2, latex: "$\\text{MS}^2$"}, vivid: ViViD}
+  columns:
+    - id: method
+      title: Methods
+      key: network.name
+      values: {nlspn: NLSPN, guidenet: GuideNet, lrru: LRRU}
+  groups:
+    - id: baseline
+      text: Baseline
+      where: {loss.contrastive.enabled: false, loss.scale_invariant.enabled: false}
+    - id: ours
+      text: Ours
+      where: {loss.contrastive.enabled: true, loss.scale_invariant.enabled: true}
+      compare_to: baseline
+  metrics: [rmse, mae, irmse, imae]
+  highlight: none
+  csv_layout: long
+  group_column: variant
+  plots:
+    - {kind: bars, metrics: [rmse]}

@@ -23,7 +23,8 @@ from cops.config import TrainConfig, flatten
 from cops.sweep.schema import CellRef
 from cops.tables.spec import TableSpec, load_table_spec
 
-HERE = Path(__file__).parent
+ROOT = Path(__file__).resolve().parents[2]
+SWEEPS = ROOT / "sweeps"
 
 NETWORKS = {
     "CSPN": "cspn",
@@ -104,7 +105,8 @@ def frame(rows: Iterable[Mapping[str, Any]]) -> pd.DataFrame:
 
 @cache
 def paper_specs() -> dict[str, dict[str, Any]]:
-    return yaml.safe_load((HERE / "paper_tables.yaml").read_text())
+    """The ``table:`` block of each paper experiment's ``sweeps/<name>.yaml``."""
+    return {n: yaml.safe_load((SWEEPS / f"{n}.yaml").read_text())["table"] for n in PAPER_FILES}
 
 
 def paper_spec(name: str) -> TableSpec:

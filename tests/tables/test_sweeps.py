@@ -1,0 +1,34 @@
+"""The ``table:`` block of every ``sweeps/*.yaml`` fits that sweep's real cells.
+
+Each paper experiment's cells (``Sweep.load(...).cells()``, resolved by the sweep service) must
+land one-to-one on the rows of the paper's table: every entry finds its paper value.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from cops.sweep.spec import SpecError
+from cops.sweep.study import Sweep
+from cops.tables import build_table, load_table_spec
+from tests.tables._helpers import PAPER_FILES, SWEEPS, paper_csv
+
+
+@pytest.mark.parametrize("profile", ["paper", "synthetic"])
+@pytest.mark.parametrize("name", sorted(PAPER_FILES))
+def test_the_sweeps_cells_are_the_papers_rows(name: str, profile: str) -> None:
+    path = SWEEPS / f"{name}.yaml"
+    try:
+        sweep = Sweep.load(path, profile=profile)
+    except SpecError as exc:
+        if "unknown network" not in str(exc):
+            raise
+        pytest.skip(f"a network of {name} is not registered yet: {exc}")
+    spec = load_table_spec(sweep.spec.table, source=f"{path}: table")
+    table = build_table(spec, sweep.cells(), None, seeds=sweep.seeds, compare_paper=True)
+    entries = [e for row in table.rows for e in row.entries.values()]
+    assert entries and all(e.paper is not None for e in entries)
+    n_groups = max(1, len(spec.groups))
+    per_csv_row = n_groups if spec.csv_layout == "wide" else 1
+    assert len(table.rows) * n_groups // per_csv_row == len(paper_csv(name))
+    assert table.counts.expected == len(sweep.cells()) * len(sweep.seeds)
