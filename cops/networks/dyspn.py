@@ -1,0 +1,316 @@
+"""DySPN: Dynamic Spatial Propagation Network (Lin et al., AAAI 2022), the "naive" 7x7 design.
+
+The S2D/NLSPN encoder-decoder (``cops.networks.nlspn_backbone``) with SE + stochastic-depth
+ResNet blocks, one full-resolution head packing 48 + 4T + 2 channels, and T = 6 iterations of
+propagation over a 7x7 neighbourhood split by distance into three rings (8 + 16 + 24
+neighbours), mixed by per-iteration dynamic attention (paper section 3, "dynamic spatial
+propagation"; Kyakaka/DySPN ``Dynamic_7x7_naivev2``, networks.md section 5):
+
+    R_r(h)(p)  = sum_{i in ring r} w_i(p - d_i) h(p - d_i)          ring sums, r = 3, 5, 7
+    A_r(p)     = sum_i |w_i(p - d_i)|,  G_r(p) = sum_i w_i(p - d_i)  (A_4 = G_4 = 1)
+    S          = sum_k a_k^t A_k + 1e-4
+    h_{t+1}    = (a0 R_3(h) + a1 R_5(h) + a2 R_7(h) + a3 h + (S - sum_k a_k^t G_k) h0) / S
+
+where a^t = sigmoid(attention channels 4t..4t+3) and h0 is the initial depth, so the weights
+(all five terms) sum to 1 and the h0 weight ``(sum_r a_r (A_r - G_r) + 1e-4) / S >= 0`` is the
+paper's "diffusion suppression" of the attenuated rings. After every iteration the LiDAR
+pixels are pulled towards the measurement by the confidence c = sigmoid(conf):
+``h = (1 - m c) h + m c sparse`` with m = [sparse > 0].
+
+Ring convention (the official ``edge_sum`` convolutions, pure PyTorch): ring channel i pairs
+with offset d_i, the i-th cell of the ring in row-major order relative to the centre, and both
+its weight and its depth are read at the *sending* pixel p - d_i. Zero padding means a
+neighbour outside the image adds nothing to R, A or G.
+
+Backbone blocks: ``SEStoDepthBlock`` (a torchvision BasicBlock with a squeeze-excitation of
+reduction 4 on the residual branch) with survival probability decaying linearly from 1.0 at
+the first block to 0.5 at the last (``se_resnet34_StoDepth_lineardecay``). In training the
+residual branch of a block is kept or dropped for the whole batch, as officially; in
+evaluation it is scaled by its survival probability, so eval is deterministic.
+
+Differences from the official code: the residual branch is always computed and multiplied by
+the 0/1 draw (the official skips it; the result is the same, but every parameter stays in the
+autograd graph and no host sync is needed); no ImageNet weights; the head's channel order is
+the official one (48 affinities, 4T attention, confidence, initial depth).
+
+Guidance feature for COPS: ``gd_fd1``, the head's 64-channel (paper size) full-resolution
+feature. The output is the last iteration's depth after replacement, unclamped (official).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from cops.networks.base import DepthNetwork, NetOutput
+from cops.networks.nlspn_backbone import (
+    BACKBONE_WIDTHS,
+    DecoderHead,
+    NLSPNBackbone,
+    backbone_layers,
+)
+
+__all__ = [
+    "RINGS",
+    "DySPN",
+    "DySPNPropagation",
+    "SEStoDepthBlock",
+    "build_dyspn",
+    "dyspn_step",
+    "ring_offsets",
+    "ring_sum",
+]
+
+#: Ring kernel sizes and their neighbour counts: 3x3 (8), 5x5 (16), 7x7 (24).
+RINGS: tuple[int, ...] = (3, 5, 7)
+N_AFF = sum(4 * (k - 1) for k in RINGS)  # 48
+
+#: Iterations per size (official 6; tiny 2 as in networks.md).
+PROP_TIME: dict[str, int] = {"paper": 6, "small": 6, "tiny": 2}
+
+
+def ring_offsets(kernel: int) -> list[tuple[int, int]]:
+    """The 4(k - 1) cells (dy, dx) on the border of a k x k window, row-major, centre-relative."""
+    c = kernel // 2
+    return [
+        (y - c, x - c)
+        for y in range(kernel)
+        for x in range(kernel)
+        if y in (0, kernel - 1) or x in (0, kernel - 1)
+    ]
+
+
+@functools.cache
+def _ring_weight(kernel: int) -> Tensor:
+    # (1, 4(k - 1), k, k) 0/1 weights; built once on the CPU (never on a meta device).
+    c = kernel // 2
+    offsets = ring_offsets(kernel)
+    weight = torch.zeros(1, len(offsets), kernel, kernel, device="cpu")
+    for i, (dy, dx) in enumerate(offsets):
+        weight[0, i, c - dy, c - dx] = 1.0  # cross-correlation reads x_i at p - d_i
+    return weight
+
+
+def ring_sum(x: Tensor, kernel: int) -> Tensor:
+    """``out(p) = sum_i x_i(p - d_i)`` over the ring's offsets, zeros outside the image.
+
+    Args:
+        x: (B, 4(k - 1), H, W), channel i paired with ``ring_offsets(kernel)[i]``.
+
+    Returns:
+        (B, 1, H, W).
+    """
+    weight = _ring_weight(kernel).to(device=x.device, dtype=x.dtype)
+    return F.conv2d(x, weight, padding=kernel // 2)
+
+
+def _ring_split(x: Tensor) -> list[Tensor]:
+    return list(torch.split(x, [4 * (k - 1) for k in RINGS], dim=1))
+
+
+def dyspn_step(
+    h: Tensor, h0: Tensor, aff: Tensor, attention: Tensor, abs_sums: Tensor, sums: Tensor
+) -> Tensor:
+    """One DySPN iteration (the module docstring's update, before the sparse replacement).
+
+    Args:
+        h: (B, 1, H, W) current depth; h0: (B, 1, H, W) initial depth.
+        aff: (B, 48, H, W) ring affinities (8 | 16 | 24 channels).
+        attention: (B, 4, H, W) this iteration's a^t in [0, 1] (rings 3, 5, 7, then h itself).
+        abs_sums, sums: (B, 4, H, W) A_r and G_r per ring, the last channel 1.
+
+    Returns:
+        (B, 1, H, W).
+    """
+    s = (attention * abs_sums).sum(dim=1, keepdim=True) + 1e-4  # (B, 1, H, W)
+    rings = [ring_sum(part, k) for part, k in zip(_ring_split(h * aff), RINGS, strict=True)]
+    num = attention[:, 3:4] * h  # the current estimate, weight a3 (its "ring sum" is 1)
+    for r, ring in enumerate(rings):
+        num = num + attention[:, r : r + 1] * ring
+    num = num + (s - (attention * sums).sum(dim=1, keepdim=True)) * h0
+    return num / s
+
+
+class DySPNPropagation(nn.Module):
+    """The naive 7x7 dynamic propagation (``Dynamic_7x7_naivev2``); no parameters.
+
+    ``forward(init, aff, attention_logits, confidence, sparse)``: ``init`` (B, 1, H, W),
+    ``aff`` (B, 48, H, W), ``attention_logits`` (B, 4T, H, W), ``confidence`` (B, 1, H, W) in
+    [0, 1], ``sparse`` (B, 1, H, W) metres -> (depth (B, 1, H, W), T iterations before their
+    replacement, as the official ``list_feat``).
+    """
+
+    def __init__(self, prop_time: int = 6) -> None:
+        super().__init__()
+        if prop_time < 0:
+            raise ValueError(f"prop_time must be >= 0, got {prop_time}")
+        self.prop_time = prop_time
+
+    def forward(
+        self,
+        init: Tensor,
+        aff: Tensor,
+        attention_logits: Tensor,
+        confidence: Tensor,
+        sparse: Tensor,
+    ) -> tuple[Tensor, tuple[Tensor, ...]]:
+        parts = _ring_split(aff)
+        ones = torch.ones_like(init)
+        abs_sums = torch.cat(
+            [*(ring_sum(p.abs(), k) for p, k in zip(parts, RINGS, strict=True)), ones], dim=1
+        )  # (B, 4, H, W)
+        sums = torch.cat([*(ring_sum(p, k) for p, k in zip(parts, RINGS, strict=True)), ones], 1)
+        attention = torch.sigmoid(attention_logits)  # (B, 4T, H, W)
+        gate = (sparse > 0).to(init.dtype) * confidence  # (B, 1, H, W)
+        h = init
+        iterations = []
+        for t in range(self.prop_time):
+            h = dyspn_step(h, init, aff, attention[:, 4 * t : 4 * t + 4], abs_sums, sums)
+            iterations.append(h)
+            h = (1.0 - gate) * h + gate * sparse
+        return h, tuple(iterations)
+
+
+class SEStoDepthBlock(nn.Module):
+    """BasicBlock + squeeze-excitation (reduction 4) with stochastic depth.
+
+    Training: ``relu(keep * se(residual(x)) + shortcut(x))`` with one keep ~ Bernoulli(survival)
+    per forward (per batch, as officially). Evaluation: ``keep`` is replaced by ``survival``.
+    """
+
+    def __init__(
+        self, cin: int, cout: int, stride: int = 1, *, survival: float = 1.0, reduction: int = 4
+    ) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False)
+        self.bn1 = nn.BatchNorm2d(cout)
+        self.relu = nn.ReLU(inplace=True)
+        self.conv2 = nn.Conv2d(cout, cout, 3, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm2d(cout)
+        self.se = nn.Sequential(
+            nn.AdaptiveAvgPool2d(1),
+            nn.Flatten(),
+            nn.Linear(cout, cout // reduction, bias=False),
+            nn.ReLU(inplace=True),
+            nn.Linear(cout // reduction, cout, bias=False),
+            nn.Sigmoid(),
+        )
+        self.downsample: nn.Module | None = None
+        if stride != 1 or cin != cout:
+            self.downsample = nn.Sequential(
+                nn.Conv2d(cin, cout, 1, stride=stride, bias=False), nn.BatchNorm2d(cout)
+            )
+        self.survival = survival
+
+    def forward(self, x: Tensor) -> Tensor:
+        identity = x if self.downsample is None else self.downsample(x)
+        out = self.bn2(self.conv2(self.relu(self.bn1(self.conv1(x)))))  # (B, C, H, W)
+        out = out * self.se(out)[:, :, None, None]  # channel attention (B, C, 1, 1)
+        if not self.training:
+            out = self.survival * out
+        elif self.survival < 1.0:
+            keep = (torch.rand((), device=x.device) < self.survival).to(out.dtype)
+            out = keep * out
+        return self.relu(out + identity)
+
+
+class _LinearDecayStages:
+    """``make_stage`` for ``NLSPNBackbone``: survival 1.0 -> ``last`` linearly over all blocks."""
+
+    def __init__(self, layers: Sequence[int], last: float) -> None:
+        self.step = (1.0 - last) / max(sum(layers) - 1, 1)
+        self.index = 0
+
+    def __call__(self, cin: int, cout: int, blocks: int, stride: int) -> nn.Sequential:
+        out = []
+        for b in range(blocks):
+            survival = 1.0 - self.step * self.index
+            out.append(
+                SEStoDepthBlock(
+                    cin if b == 0 else cout, cout, stride if b == 0 else 1, survival=survival
+                )
+            )
+            self.index += 1
+        return nn.Sequential(*out)
+
+
+class DySPN(DepthNetwork):
+    """DySPN (naive 7x7) on the SE + stochastic-depth NLSPN backbone (module docstring).
+
+    ``intermediates``: ``pred_init`` (B, 1, H, W), ``pred_inter`` (T tensors (B, 1, H, W),
+    before each replacement), ``confidence`` (B, 1, H, W), ``attention`` (B, 4T, H, W) after
+    the sigmoid, ``aff`` (B, 48, H, W).
+    """
+
+    def __init__(
+        self,
+        *,
+        layers: tuple[int, int, int, int],
+        widths: tuple[int, int, int, int],
+        prop_time: int = 6,
+        survival: float = 0.5,
+    ) -> None:
+        super().__init__()
+        if not 0.0 < survival <= 1.0:
+            raise ValueError(f"survival must be in (0, 1], got {survival}")
+        c0 = widths[0]
+        self.backbone = NLSPNBackbone(
+            layers=layers, widths=widths, make_stage=_LinearDecayStages(layers, survival)
+        )
+        # One head packs: 48 affinities | 4T attention | confidence | initial depth.
+        self.gd_head = DecoderHead(c0, c0, N_AFF + 4 * prop_time + 2)
+        self.prop = DySPNPropagation(prop_time)
+        self.guidance_channels = c0
+
+    def _forward(self, image: Tensor, sparse: Tensor, K: Tensor | None) -> NetOutput:
+        feats = self.backbone(image, sparse)
+        gd_fd1, guide = self.gd_head(feats)  # (B, C0, H, W), (B, 48 + 4T + 2, H, W)
+        t4 = 4 * self.prop.prop_time
+        aff = guide[:, :N_AFF]
+        attention_logits = guide[:, N_AFF : N_AFF + t4]
+        confidence = torch.sigmoid(guide[:, N_AFF + t4 : N_AFF + t4 + 1])
+        pred_init = guide[:, N_AFF + t4 + 1 :]  # (B, 1, H, W), no activation (official)
+        depth, iterations = self.prop(pred_init, aff, attention_logits, confidence, sparse)
+        return NetOutput(
+            depth=depth,
+            guidance=gd_fd1,
+            intermediates={
+                "pred_init": pred_init,
+                "pred_inter": iterations,
+                "confidence": confidence,
+                "attention": torch.sigmoid(attention_logits),
+                "aff": aff,
+            },
+        )
+
+
+def build_dyspn(
+    *,
+    size: str = "paper",
+    backbone: str | None = None,
+    prop_time: int | None = None,
+    survival: float = 0.5,
+) -> DySPN:
+    """DySPN (AAAI naive 7x7) at ``size`` (paper: SE-ResNet-34, 6 iterations, 26.8M).
+
+    Args:
+        size: "paper" (widths 64-512, ResNet-34 stages, 6 iterations), "small" (widths 32-256,
+            ResNet-18 stages, 6 iterations) or "tiny" (widths 16-128, one block per stage,
+            2 iterations).
+        backbone: "resnet34" | "resnet18" block counts; None = the size's default.
+        prop_time: iterations T; None = the size's default.
+        survival: survival probability of the last block (official 0.5; 1.0 = no stochastic
+            depth).
+    """
+    if size not in BACKBONE_WIDTHS:
+        raise ValueError(f"size must be one of {sorted(BACKBONE_WIDTHS)}, got {size!r}")
+    return DySPN(
+        layers=backbone_layers(backbone, size),
+        widths=BACKBONE_WIDTHS[size],
+        prop_time=PROP_TIME[size] if prop_time is None else prop_time,
+        survival=survival,
+    )
