@@ -1,0 +1,73 @@
+"""``cops-sweep train``: one training run from a config file (or a preset) plus overrides."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+__all__ = ["register"]
+
+_UNITS = {"rmse": "m", "mae": "m"}
+
+
+def train(
+    config: str = typer.Argument(
+        ..., help="A YAML config (`preset:` plus differences), or a preset name (paper, synthetic)."
+    ),
+    overrides: list[str] = typer.Argument(None, help="Dotted overrides: loss.contrastive.n=60"),
+    ckpt_dir: Path | None = typer.Option(
+        None, help="Checkpoints, config and panels; default cops-runs/train/<config hash>."
+    ),
+    tracking_uri: str | None = typer.Option(
+        None, envvar="MLFLOW_TRACKING_URI", help="Log the run to this MLflow tracking URI."
+    ),
+    print_config: bool = typer.Option(False, "--print-config", help="Print it and exit."),
+    progress: bool = typer.Option(True, help="Show the progress bar."),
+) -> None:
+    """Train one network and print its test metrics per condition."""
+    import yaml
+
+    from cops.config import PRESETS, config_hash, load_config, resolve_config
+
+    if not Path(config).exists() and config in PRESETS:
+        cfg = resolve_config(config, overrides=overrides or [], source=f"preset {config}")
+    else:
+        cfg = load_config(config, overrides or [])
+    if print_config:
+        typer.echo(yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False), nl=False)
+        return
+    from cops.train import fit
+
+    logger = None
+    if tracking_uri:
+        from lightning.pytorch.loggers import MLFlowLogger
+
+        logger = MLFlowLogger(experiment_name="cops-train", tracking_uri=tracking_uri)
+    out = ckpt_dir or Path("cops-runs/train") / config_hash(cfg)
+    metrics = fit(cfg, logger=logger, ckpt_dir=out, progress=progress)
+    _print_metrics(metrics, inverse_unit="1/km" if cfg.data.dataset == "ms2" else "1/m")
+    typer.echo(f"checkpoints and panels: {out}")
+
+
+def _print_metrics(metrics: dict[str, float], *, inverse_unit: str) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    names = ("rmse", "mae", "irmse", "imae")
+    table = Table(title="test metrics (vs the semi-dense GT)")
+    table.add_column("condition")
+    for name in names:
+        table.add_column(f"{name.upper()} [{_UNITS.get(name, inverse_unit)}]", justify="right")
+    conditions = sorted(
+        {k.split("/")[1] for k in metrics if k.startswith("test/") and k.count("/") == 2},
+        key=lambda c: (c == "all", c),
+    )
+    for cond in conditions:
+        row = [f"{metrics[f'test/{cond}/{n}']:.3f}" for n in names]
+        table.add_row("Average" if cond == "all" else cond, *row)
+    Console().print(table)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("train")(train)

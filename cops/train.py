@@ -1,0 +1,457 @@
+"""Training: the COPS LightningModule (glue over ``cops.losses``) and ``fit(cfg)``.
+
+``fit`` is the single seam used by the CLI (``cops-sweep train``), the sweeps and the tests::
+
+    from cops.config import resolve_config
+    from cops.train import fit
+
+    metrics = fit(resolve_config("synthetic"), ckpt_dir="cops-runs/train/demo")
+    metrics["test/night/rmse"], metrics["test/all/mae"]
+
+The total loss (method.md section 6, eq. 12-13) is ``L_base + w_pseudo * L_pseudo`` with
+``L_pseudo = beta * L_SI + (1 - beta) * L_contr`` when both terms are enabled (stage-wise:
+``beta`` is 1 in the first half of the epochs, 0 after), and the one enabled term otherwise.
+COPS's projection head (a 1x1 conv on the network's guidance feature) exists only here, in
+training; ``CopsModule.network`` is the exported model, with no extra inference cost.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import lightning.pytorch as pl
+import torch
+from lightning.pytorch.callbacks import Callback, ModelCheckpoint
+from lightning.pytorch.loggers import Logger
+from torch import Tensor, nn
+
+from cops.config import ConfigError, TrainConfig
+from cops.losses import base_loss, contrastive_loss, pseudo_weights, scale_invariant_loss
+from cops.metrics import MetricAccumulator
+from cops.networks import DepthNetwork, NetOutput, build_network
+
+__all__ = ["CopsModule", "EMACallback", "NonFiniteLossError", "fit", "needs_pseudo"]
+
+METRICS: tuple[str, ...] = ("rmse", "mae", "irmse", "imae")
+
+
+class NonFiniteLossError(RuntimeError):
+    """A loss term became NaN or infinite: training stops instead of continuing silently."""
+
+
+def needs_pseudo(cfg: TrainConfig) -> bool:
+    """Whether the config's loss uses pseudo-depth (either COPS term, with a positive weight)."""
+    loss = cfg.loss
+    return (loss.contrastive.enabled or loss.scale_invariant.enabled) and loss.w_pseudo > 0
+
+
+class CopsModule(pl.LightningModule):
+    """A depth-completion network trained with ``L_base`` and the COPS pseudo-depth terms.
+
+    Args:
+        cfg: the fully resolved training config.
+        max_depth: evaluation range in metres (MS2 80, ViViD 10).
+        inverse_scale: 1000 for iRMSE/iMAE in 1/km (MS2), 1 for 1/m (ViViD).
+        test_conditions: the condition of each test dataloader, in order.
+    """
+
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        *,
+        max_depth: float | None = None,
+        inverse_scale: float = 1000.0,
+        test_conditions: Sequence[str] = (),
+        panel_dir: str | Path | None = None,
+    ) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.max_depth = max_depth
+        self.inverse_scale = inverse_scale
+        self.test_conditions = list(test_conditions)
+        self.panel_dir = Path(panel_dir) if panel_dir is not None else None
+        # Stored in every checkpoint, so a checkpoint says exactly how it was trained.
+        self.save_hyperparameters({"config": cfg.model_dump(mode="json")})
+        net = cfg.network
+        self.network: DepthNetwork = build_network(net.name, size=net.size, **net.options)
+        self.projection: nn.Conv2d | None = None
+        if cfg.loss.contrastive.enabled:
+            # Training-only 1x1 projection of the guidance feature (method.md section 1).
+            self.projection = nn.Conv2d(self.network.guidance_channels, net.proj_dim, 1)
+        self._val = MetricAccumulator(max_depth=max_depth, inverse_scale=inverse_scale)
+        self._test: dict[str, MetricAccumulator] = {}
+        self._panels_written: set[str] = set()
+        self.test_results: dict[str, float] = {}
+
+    # -- the loss -------------------------------------------------------------------------
+
+    @property
+    def uses_pseudo(self) -> bool:
+        return needs_pseudo(self.cfg)
+
+    def pseudo_weights(self, epoch: int) -> tuple[float, float]:
+        """(weight of L_SI, weight of L_contr) inside L_pseudo at a 0-based epoch (eq. 12)."""
+        loss = self.cfg.loss
+        return pseudo_weights(
+            epoch,
+            self.cfg.trainer.max_epochs,
+            si=loss.scale_invariant.enabled,
+            contr=loss.contrastive.enabled,
+        )
+
+    def compute_loss(self, batch: Mapping[str, Any], out: NetOutput) -> dict[str, Tensor]:
+        """Every term of the total loss for one batch (keys: loss, loss_base, loss_si, ...)."""
+        lc = self.cfg.loss
+        terms: dict[str, Tensor] = {}
+        terms["loss_base"] = base_loss(
+            out.depth,
+            batch["gt"],
+            batch["image"],
+            w_edge=lc.w_edge,
+            w_gt=lc.w_gt,
+            aux_preds=out.aux_preds,
+        )
+        total = terms["loss_base"]
+        if self.uses_pseudo:
+            w_si, w_contr = self.pseudo_weights(self.current_epoch)
+            terms["beta"] = out.depth.new_tensor(w_si)
+            pseudo = batch["pseudo"]
+            pseudo_loss = out.depth.new_zeros(())
+            # Only the term with a non-zero weight this epoch is computed (stage-wise).
+            if w_si > 0:
+                si = lc.scale_invariant
+                terms["loss_si"] = scale_invariant_loss(
+                    out.depth, pseudo, alpha=si.alpha, lam=si.lam
+                )
+                pseudo_loss = pseudo_loss + w_si * terms["loss_si"]
+            if w_contr > 0:
+                assert self.projection is not None
+                cc = lc.contrastive
+                terms["loss_contr"] = contrastive_loss(
+                    self.projection(out.guidance),
+                    pseudo,
+                    batch["gt"],
+                    n=cc.n,
+                    psi_min=cc.psi_min,
+                    psi_max=cc.psi_max,
+                    temperature=cc.temperature,
+                    bin_width=cc.bin_width,
+                )
+                pseudo_loss = pseudo_loss + w_contr * terms["loss_contr"]
+            total = total + lc.w_pseudo * pseudo_loss
+        terms["loss"] = total
+        return terms
+
+    # -- Lightning hooks --------------------------------------------------------------------
+
+    def forward(self, batch: Mapping[str, Any]) -> NetOutput:
+        return self.network(batch)
+
+    def training_step(self, batch: Mapping[str, Any], batch_idx: int) -> Tensor:
+        terms = self.compute_loss(batch, self.network(batch))
+        for name, value in terms.items():
+            if not torch.isfinite(value).all():
+                raise NonFiniteLossError(
+                    f"train/{name} became {float(value)} at step {self.global_step} "
+                    f"(epoch {self.current_epoch}); stopping instead of continuing silently"
+                )
+        bs = batch["image"].shape[0]
+        self.log_dict({f"train/{k}": v.detach() for k, v in terms.items()}, batch_size=bs)
+        return terms["loss"]
+
+    def on_validation_epoch_start(self) -> None:
+        self._val.reset()
+
+    def validation_step(self, batch: Mapping[str, Any], batch_idx: int) -> None:
+        self._val.update(self.network(batch).depth, batch["gt"])
+
+    def on_validation_epoch_end(self) -> None:
+        if self._val.count == 0:
+            return
+        values = self._val.compute()
+        self.log_dict({f"val/{k}": values[k] for k in METRICS}, sync_dist=True)
+
+    def on_test_epoch_start(self) -> None:
+        acc = lambda: MetricAccumulator(  # noqa: E731
+            max_depth=self.max_depth, inverse_scale=self.inverse_scale
+        )
+        self._test = {c: acc() for c in self.test_conditions}
+        self._test.update({f"{c}/dense": acc() for c in self.test_conditions})
+
+    def test_step(self, batch: Mapping[str, Any], batch_idx: int, dataloader_idx: int = 0) -> None:
+        condition = self.test_conditions[dataloader_idx]
+        pred = self.network(batch).depth
+        self._test[condition].update(pred, batch["gt"])
+        if "gt_dense" in batch:
+            self._test[f"{condition}/dense"].update(pred, batch["gt_dense"])
+        if self.panel_dir is not None and condition not in self._panels_written:
+            self._panels_written.add(condition)
+            write_panel(self.panel_dir / f"{condition}.png", batch, pred, max_depth=self.max_depth)
+
+    def on_test_epoch_end(self) -> None:
+        results: dict[str, float] = {}
+        pooled = {"all": [], "all/dense": []}  # type: dict[str, list[MetricAccumulator]]
+        for key, acc in self._test.items():
+            if acc.count == 0:
+                continue
+            pooled["all/dense" if key.endswith("/dense") else "all"].append(acc)
+            for metric, value in acc.compute().items():
+                if metric in METRICS:
+                    results[f"test/{key}/{metric}"] = float(value)
+        for key, accs in pooled.items():
+            if accs:
+                merged = MetricAccumulator.pool(accs)
+                for metric, value in merged.compute().items():
+                    if metric in METRICS:
+                        results[f"test/{key}/{metric}"] = float(value)
+        self.test_results = results
+        self.log_dict(results)
+
+    def configure_optimizers(self) -> Any:
+        oc = self.cfg.optim
+        params = [p for p in self.parameters() if p.requires_grad]
+        opt_cls = torch.optim.Adam if oc.name == "adam" else torch.optim.AdamW
+        optimizer = opt_cls(params, lr=oc.lr, weight_decay=oc.weight_decay)
+        if oc.scheduler == "none":
+            return optimizer
+        if oc.scheduler == "cosine_warm_restarts":
+            period = oc.restart_epochs or self.cfg.trainer.max_epochs
+            sched: Any = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(
+                optimizer, T_0=period, eta_min=oc.min_lr
+            )
+            return {
+                "optimizer": optimizer,
+                "lr_scheduler": {"scheduler": sched, "interval": "epoch"},
+            }
+        # One-cycle (BP-Net's recipe): cosine, div 40, final div 0.1, 10% warm-up, per step.
+        total = max(int(self.trainer.estimated_stepping_batches), 1)
+        sched = torch.optim.lr_scheduler.OneCycleLR(
+            optimizer,
+            max_lr=oc.lr,
+            total_steps=total,
+            pct_start=0.1,
+            div_factor=40.0,
+            final_div_factor=0.1,
+            anneal_strategy="cos",
+            cycle_momentum=False,
+        )
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+
+
+class EMACallback(Callback):
+    """Exponential moving average of the network's weights, used for validation and testing.
+
+    The shadow weights are updated after every optimiser step and swapped in for the
+    validation and test loops (BP-Net's recipe: decay 0.9999); they travel in checkpoints.
+    """
+
+    def __init__(self, decay: float) -> None:
+        self.decay = decay
+        self.shadow: dict[str, Tensor] = {}
+        self._backup: dict[str, Tensor] = {}
+
+    def _state(self, pl_module: pl.LightningModule) -> dict[str, Tensor]:
+        network = pl_module.network
+        assert isinstance(network, nn.Module)
+        return {k: v for k, v in network.state_dict().items() if v.dtype.is_floating_point}
+
+    def on_train_batch_end(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, *a: Any
+    ) -> None:
+        state = self._state(pl_module)
+        if not self.shadow:
+            self.shadow = {k: v.detach().clone() for k, v in state.items()}
+            return
+        with torch.no_grad():
+            for k, v in state.items():
+                self.shadow[k].lerp_(v.detach(), 1.0 - self.decay)
+
+    def _swap_in(self, pl_module: pl.LightningModule) -> None:
+        if not self.shadow:
+            return
+        state = self._state(pl_module)
+        self._backup = {k: v.detach().clone() for k, v in state.items()}
+        with torch.no_grad():
+            for k, v in state.items():
+                v.copy_(self.shadow[k])
+
+    def _swap_out(self, pl_module: pl.LightningModule) -> None:
+        if not self._backup:
+            return
+        with torch.no_grad():
+            for k, v in self._state(pl_module).items():
+                v.copy_(self._backup[k])
+        self._backup = {}
+
+    def on_validation_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self._swap_in(pl_module)
+
+    def on_validation_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self._swap_out(pl_module)
+
+    def on_test_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self._swap_in(pl_module)
+
+    def on_test_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self._swap_out(pl_module)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"decay": self.decay, "shadow": self.shadow}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.decay = float(state_dict["decay"])
+        self.shadow = dict(state_dict["shadow"])
+
+
+def write_panel(
+    path: Path, batch: Mapping[str, Any], pred: Tensor, *, max_depth: float | None
+) -> None:
+    """image | sparse | prediction | GT | |error| of a batch's first sample, as a PNG."""
+    import cv2
+
+    from cops.viz import colorize_depth, colorize_error, image_to_uint8, labelled_panel
+
+    image = batch["image"][0].detach().float().cpu().numpy()  # (3, H, W)
+    sparse = batch["sparse"][0, 0].detach().float().cpu().numpy()
+    gt = batch["gt"][0, 0].detach().float().cpu().numpy()
+    p = pred[0, 0].detach().float().cpu().numpy()
+    top = float(max_depth or max(gt.max(), p.max(), 1.0))
+    valid = gt > 0
+    error = abs(p - gt)
+    tiles = [
+        image_to_uint8(image),
+        colorize_depth(sparse, max_depth=top, dilate=1),
+        colorize_depth(p, max_depth=top),
+        colorize_depth(gt, max_depth=top),
+        colorize_error(error, valid=valid, max_error=max(top / 10.0, 1e-3)),
+    ]
+    mae = float(error[valid].mean()) if valid.any() else float("nan")
+    labels = [
+        f"image  {batch['frame'][0]}  ({batch['condition'][0]})",
+        "sparse LiDAR input",
+        "prediction",
+        "ground truth (black = none)",
+        f"|error| on GT pixels, 0..{top / 10.0:.1f} m (MAE {mae:.2f} m)",
+    ]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), labelled_panel(tiles, labels))
+
+
+def _trainer_kwargs(cfg: TrainConfig) -> dict[str, Any]:
+    tc = cfg.trainer
+    kw: dict[str, Any] = {
+        "max_epochs": tc.max_epochs,
+        "accelerator": tc.accelerator,
+        "devices": tc.devices,
+        "precision": tc.precision,
+        "gradient_clip_val": tc.gradient_clip_val,
+        "log_every_n_steps": tc.log_every_n_steps,
+        "check_val_every_n_epoch": tc.check_val_every_n_epoch,
+        "deterministic": tc.deterministic,
+        "num_sanity_val_steps": 0,
+        "enable_model_summary": False,
+    }
+    for name in ("limit_train_batches", "limit_val_batches", "limit_test_batches"):
+        value = getattr(tc, name)
+        if value is not None:
+            kw[name] = value
+    return kw
+
+
+def fit(
+    cfg: TrainConfig,
+    *,
+    callbacks: Iterable[Callback] = (),
+    logger: Logger | None = None,
+    ckpt_dir: str | Path | None = None,
+    progress: bool = False,
+) -> dict[str, float]:
+    """Train ``cfg`` to the end, then test on every test split; return the final metrics.
+
+    Args:
+        cfg: the resolved config (``cops.config.resolve_config`` / ``load_config``).
+        callbacks: extra Lightning callbacks (``lightning.pytorch`` namespace), e.g. pruning.
+        logger: a Lightning logger (the sweeps pass an ``MLFlowLogger`` bound to their run).
+        ckpt_dir: where ``best.ckpt`` (by ``val/rmse``), ``last.ckpt``, ``config.yaml`` and
+            ``panels/<condition>.png`` go. Calling ``fit`` again with the same folder resumes
+            from ``last.ckpt`` (loaded with ``weights_only=True``); a finished run only re-tests.
+        progress: show Lightning's progress bar.
+
+    Returns:
+        ``val/<metric>`` of the last validation, ``test/<condition>/<metric>`` per test split,
+        ``test/all/<metric>`` over all test images pooled, and, where the data has a dense
+        ground truth, the same under ``test/<condition>/dense/<metric>``.
+    """
+    import yaml
+
+    from cops.data.module import CopsDataModule
+
+    pl.seed_everything(cfg.seed, workers=True, verbose=False)
+    dm = CopsDataModule(cfg.data, seed=cfg.seed)
+    dm.prepare_data()
+    dm.setup("fit")
+    if needs_pseudo(cfg) and not dm.has_pseudo:
+        raise ConfigError(
+            f"data.pseudo_dir: no pseudo-depth cache for model {cfg.data.pseudo_model!r} under "
+            f"{cfg.data.root}; the COPS terms need it: precompute it with "
+            f"`cops-sweep pseudo-depth {cfg.data.root} --dataset {cfg.data.dataset} --model DIR`, "
+            "or disable loss.contrastive and loss.scale_invariant",
+            field="data.pseudo_dir",
+        )
+
+    ckpt_path = Path(ckpt_dir) if ckpt_dir is not None else None
+    module = CopsModule(
+        cfg,
+        max_depth=dm.max_depth,
+        inverse_scale=dm.inverse_scale,
+        test_conditions=dm.test_conditions,
+        panel_dir=ckpt_path / "panels" if ckpt_path is not None else None,
+    )
+    all_callbacks: list[Callback] = list(callbacks)
+    if cfg.optim.ema_decay is not None:
+        all_callbacks.append(EMACallback(cfg.optim.ema_decay))
+    checkpoint: ModelCheckpoint | None = None
+    resume: str | None = None
+    if ckpt_path is not None:
+        ckpt_path.mkdir(parents=True, exist_ok=True)
+        (ckpt_path / "config.yaml").write_text(
+            yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)
+        )
+        checkpoint = ModelCheckpoint(
+            dirpath=ckpt_path,
+            filename="best",
+            monitor="val/rmse",
+            mode="min",
+            save_top_k=1,
+            save_last=True,
+            enable_version_counter=False,
+            auto_insert_metric_name=False,
+        )
+        all_callbacks.append(checkpoint)
+        if (ckpt_path / "last.ckpt").exists():
+            resume = str(ckpt_path / "last.ckpt")
+
+    trainer = pl.Trainer(
+        **_trainer_kwargs(cfg),
+        logger=logger if logger is not None else False,
+        callbacks=all_callbacks,
+        enable_checkpointing=checkpoint is not None,
+        enable_progress_bar=progress,
+        default_root_dir=str(ckpt_path) if ckpt_path is not None else None,
+    )
+    trainer.fit(module, datamodule=dm, ckpt_path=resume, weights_only=True)
+
+    results: dict[str, float] = {
+        k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")
+    }
+    best = checkpoint.best_model_path if checkpoint is not None else ""
+    test_ckpt = best if best and Path(best).exists() else None
+    trainer.test(module, datamodule=dm, ckpt_path=test_ckpt, weights_only=True, verbose=False)
+    results.update(module.test_results)
+    for key, value in results.items():
+        if not math.isfinite(value):
+            raise NonFiniteLossError(f"{key} is {value} after training")
+    return dict(sorted(results.items()))
