@@ -40,7 +40,7 @@ def colorize_depth(
         kernel = np.ones((2 * dilate + 1, 2 * dilate + 1), np.uint8)
         # Nearest point wins where dilated points overlap: dilate the inverted depth.
         inv = np.where(valid, max_depth + 1.0 - d, 0.0).astype(np.float32)
-        inv = cv2.dilate(inv, kernel)
+        inv = np.asarray(cv2.dilate(inv, kernel), dtype=np.float32)
         valid = inv > 0
         d = np.where(valid, max_depth + 1.0 - inv, 0.0).astype(np.float32)
     t = np.clip((d - min_depth) / max(max_depth - min_depth, 1e-6), 0.0, 1.0)

@@ -37,9 +37,9 @@ def version() -> None:
 
 def _register_all() -> None:
     # One line per command module; each keeps its own imports lazy.
-    from cops.cli import sweep
+    from cops.cli import sweep, train
 
-    modules: list[object] = [sweep]
+    modules: list[object] = [train, sweep]
     for module in modules:
         module.register(app)  # type: ignore[attr-defined]
 
