@@ -65,7 +65,7 @@ class SynthSpec(_Frozen):
     """A synthetic dataset that the data layer writes into ``DataConfig.root`` on first use."""
 
     preset: Literal["ms2", "vivid"] = "ms2"
-    frames: int = Field(300, ge=8, description="total frames over all splits")
+    frames: int = Field(300, ge=10, description="total frames over all splits (>= 2 per split)")
     size: tuple[int, int] = Field((64, 160), description="thermal (H, W) in pixels")
     seed: int = 0
 

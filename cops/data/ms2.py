@@ -1,0 +1,217 @@
+"""The MS2 multi-spectral stereo dataset (Shin et al., CVPR 2023), as its official loaders read it.
+
+Layout (datasets.md section 2; only what cops reads)::
+
+    <root>/train_list.txt, val_list.txt, test_day_list.txt, test_night_list.txt,
+           test_rainy_list.txt                          one sequence per line
+    <root>/sync_data/<seq>/calib.npy                    dict: K_thrL, K_rgbL, ...
+    <root>/sync_data/<seq>/{thr,rgb}/img_left/*.png     thermal uint16 raw, RGB uint8
+    <root>/proj_depth/<seq>/{thr,rgb}/depth/*.png       single-sweep LiDAR: the sparse input
+    <root>/proj_depth/<seq>/{thr,rgb}/depth_filtered/*.png   the GT
+    <root>/proj_depth/<seq>/{thr,rgb}/depth_dense/*.png      dense GT (synthetic sets only)
+
+Depth PNGs are uint16 = metres x 256. Frames of a split are the sorted ``img_left`` PNGs of its
+sequences, concatenated; the official stride (train 1, val 3, test 10) runs over that list and
+drops its last element. Each modality keeps its native resolution (thermal 640x256, RGB
+1224x384).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from cops.data.base import DepthDataset, FrameRef, stride
+from cops.data.errors import DataError
+from cops.data.io import read_depth_png, read_image, read_list
+
+__all__ = [
+    "MS2_LIST_FILES",
+    "MS2_SEQUENCES",
+    "MS2_STEPS",
+    "MS2Dataset",
+    "ms2_condition",
+    "ms2_frames",
+]
+
+#: Split -> list file at the root (the rainy list's name differs from its split key).
+MS2_LIST_FILES = {
+    "train": "train_list.txt",
+    "val": "val_list.txt",
+    "test_day": "test_day_list.txt",
+    "test_night": "test_night_list.txt",
+    "test_rain": "test_rainy_list.txt",
+}
+#: The official split lists (repo HEAD 0bb0fc1; `_2021-08-13-15-42-41` removed in Jan 2024).
+MS2_SEQUENCES: dict[str, tuple[str, ...]] = {
+    "train": (
+        "_2021-08-06-10-59-33",
+        "_2021-08-06-11-37-46",
+        "_2021-08-06-17-21-04",
+        "_2021-08-06-17-44-55",
+        "_2021-08-13-16-50-57",
+        "_2021-08-13-17-06-04",
+        "_2021-08-13-21-36-10",
+        "_2021-08-13-22-36-41",
+    ),
+    "val": ("_2021-08-13-16-08-46", "_2021-08-13-16-14-48", "_2021-08-13-21-58-13"),
+    "test_day": ("_2021-08-06-11-23-45", "_2021-08-13-15-46-56", "_2021-08-13-16-31-10"),
+    "test_night": ("_2021-08-13-21-18-04", "_2021-08-13-22-03-03", "_2021-08-13-22-16-02"),
+    "test_rain": ("_2021-08-06-16-19-00", "_2021-08-06-16-45-28", "_2021-08-06-16-59-13"),
+}
+#: Official per-split strides (SupDepth4Thermal base config).
+MS2_STEPS = {"train": 1, "val": 3, "test_day": 10, "test_night": 10, "test_rain": 10}
+_TEST_CONDITION = {"test_day": "day", "test_night": "night", "test_rain": "rain"}
+_MOD_DIR = {"thermal": "thr", "rgb": "rgb"}
+_K_KEY = {"thermal": "K_thrL", "rgb": "K_rgbL"}
+_STAMP = re.compile(r"_(\d{4})-(\d{2})-(\d{2})-(\d{2})-\d{2}-\d{2}$")
+
+
+def ms2_condition(sequence: str, split: str) -> str:
+    """day, night or rain for a sequence.
+
+    Test splits name their condition. Train and val sequences carry none in the release; we
+    infer it from the capture time in the name (inferred, not official): the 2021-08-06
+    afternoon drives from 16:00 to 19:00 are the rainy ones (the rainy test set is 16:19-16:59
+    that day), 19:00-06:00 is night, anything else is day.
+    """
+    if split in _TEST_CONDITION:
+        return _TEST_CONDITION[split]
+    m = _STAMP.search(sequence)
+    if m is None:
+        return "day"
+    day, hour = f"{m[1]}-{m[2]}-{m[3]}", int(m[4])
+    if day == "2021-08-06" and 16 <= hour < 19:
+        return "rain"
+    return "night" if hour >= 19 or hour < 6 else "day"
+
+
+def _check_split(split: str) -> None:
+    if split not in MS2_LIST_FILES:
+        from cops.config import ConfigError
+
+        raise ConfigError(f"ms2: unknown split {split!r}; expected one of {list(MS2_LIST_FILES)}")
+
+
+def ms2_frames(
+    root: Path, split: str, modality: str
+) -> tuple[list[FrameRef], dict[str, list[str]]]:
+    """Every frame of ``split`` (unstrided) and each sequence's frame stems, in order."""
+    _check_split(split)
+    root = Path(root)
+    listed = root / MS2_LIST_FILES[split]
+    sequences = read_list(listed, context=f"split list of {split}")
+    refs: list[FrameRef] = []
+    stems: dict[str, list[str]] = {}
+    for seq in sequences:
+        folder = root / "sync_data" / seq / _MOD_DIR[modality] / "img_left"
+        if not folder.is_dir():
+            raise DataError(f"{folder}: missing (sequence {seq} listed in {listed.name})")
+        names = sorted(p.stem for p in folder.glob("*.png"))
+        if not names:
+            raise DataError(f"{folder}: no PNG frames (sequence {seq} listed in {listed.name})")
+        stems[seq] = names
+        cond = ms2_condition(seq, split)
+        refs.extend(FrameRef(seq, s, cond) for s in names)
+    return refs, stems
+
+
+def read_calib(path: Path, modality: str) -> np.ndarray:
+    """K (3, 3) of the left camera of ``modality`` from an MS2 ``calib.npy``."""
+    key = _K_KEY[modality]
+    if not path.is_file():
+        raise DataError(f"{path}: missing (calibration with {key})")
+    try:
+        calib = np.load(path, allow_pickle=True).item()
+    except (ValueError, OSError, EOFError, AttributeError) as exc:
+        raise DataError(f"{path}: unreadable calib.npy, expected a pickled dict ({exc})") from None
+    if not isinstance(calib, dict) or key not in calib:
+        raise DataError(f"{path}: missing key {key} (expected a dict with K_thrL, K_rgbL, ...)")
+    K = np.asarray(calib[key], dtype=np.float64)
+    if K.shape != (3, 3):
+        raise DataError(f"{path}: {key} has shape {K.shape}, expected (3, 3)")
+    return K
+
+
+class MS2Dataset(DepthDataset):
+    """One MS2 split: thermal or RGB left images, single-sweep sparse, ``depth_filtered`` GT.
+
+    Args:
+        root: the MS2 root (holding ``sync_data``, ``proj_depth`` and the split lists).
+        split: train, val, test_day, test_night, test_rain.
+        sample_step: stride over the concatenated frame list (dropping the last frame);
+            None = the official per-split stride (``MS2_STEPS``).
+        Other arguments as ``DepthDataset``.
+    """
+
+    dataset = "ms2"
+
+    def __init__(
+        self,
+        root: Path,
+        *,
+        split: str,
+        modality: str = "thermal",
+        sample_step: int | None = None,
+        crop: tuple[int, int] | None = None,
+        augment: bool = False,
+        pseudo_dir: Path | None = None,
+        seed: int = 0,
+        thermal_clip: str = "image",
+        thermal_rearrange: bool = False,
+    ) -> None:
+        root = Path(root)
+        all_refs, stems = ms2_frames(root, split, modality)
+        step = sample_step or MS2_STEPS[split]
+        refs = stride(all_refs, step, drop_last=True)
+        if not refs:
+            raise DataError(
+                f"{root}: split {split} has no frames at sample_step {step} "
+                f"({len(all_refs)} frames; the stride drops the last one)"
+            )
+        super().__init__(
+            root=root,
+            split=split,
+            refs=refs,
+            sequences=stems,
+            modality=modality,
+            crop=crop,
+            augment=augment,
+            pseudo_dir=pseudo_dir,
+            seed=seed,
+            thermal_clip=thermal_clip,
+            thermal_rearrange=thermal_rearrange,
+        )
+        self._mod = _MOD_DIR[modality]
+        self._K = {
+            seq: read_calib(root / "sync_data" / seq / "calib.npy", modality) for seq in stems
+        }
+        self._dense = {
+            seq: (root / "proj_depth" / seq / self._mod / "depth_dense").is_dir() for seq in stems
+        }
+
+    def image_path(self, ref: FrameRef) -> Path:
+        return self.root / "sync_data" / ref.sequence / self._mod / "img_left" / f"{ref.stem}.png"
+
+    def depth_path(self, ref: FrameRef, kind: str) -> Path:
+        return self.root / "proj_depth" / ref.sequence / self._mod / kind / f"{ref.stem}.png"
+
+    def _read_image(self, ref: FrameRef) -> np.ndarray:
+        return read_image(self.image_path(ref), modality=self.modality, context=self.context(ref))
+
+    def _read_depths(self, ref: FrameRef, shape: tuple[int, int]) -> dict[str, np.ndarray]:
+        ctx = self.context(ref)
+        out = {
+            "sparse": read_depth_png(self.depth_path(ref, "depth"), shape=shape, context=ctx),
+            "gt": read_depth_png(self.depth_path(ref, "depth_filtered"), shape=shape, context=ctx),
+        }
+        if self._dense[ref.sequence]:
+            out["gt_dense"] = read_depth_png(
+                self.depth_path(ref, "depth_dense"), shape=shape, context=ctx
+            )
+        return out
+
+    def _intrinsics(self, ref: FrameRef) -> np.ndarray:
+        return self._K[ref.sequence]
