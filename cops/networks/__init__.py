@@ -14,6 +14,7 @@ from typing import Any
 from cops.networks.base import DepthNetwork, NetOutput
 from cops.networks.cspn import build_cspn
 from cops.networks.dyspn import build_dyspn
+from cops.networks.guidenet import build_guidenet
 from cops.networks.lrru import build_lrru
 from cops.networks.nlspn import build_nlspn
 from cops.networks.s2d import build_s2d
@@ -25,6 +26,7 @@ SIZES: tuple[str, ...] = ("paper", "small", "tiny")
 NETWORKS: dict[str, Callable[..., DepthNetwork]] = {
     "cspn": build_cspn,
     "dyspn": build_dyspn,
+    "guidenet": build_guidenet,
     "lrru": build_lrru,
     "nlspn": build_nlspn,
     "s2d": build_s2d,
