@@ -13,7 +13,7 @@ gradients, allocator slack; the weights themselves are excluded); on CUDA
 ``torch.cuda.max_memory_allocated`` minus the memory allocated before the first step.
 
 Run: ``.venv/bin/python -m benchmarks.bench_networks [--sizes tiny,paper] [--networks a,b]
-[--repeats 3] [--device cpu|cuda]``. It prints a Markdown table for BENCHMARKS.md.
+[--repeats 3] [--device cpu|cuda] [--threads N]``. It prints a Markdown table for BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -63,11 +63,13 @@ def _current_rss_mib() -> float:
 
 
 def measure_one(
-    name: str, size: str, device: str, batch: int, h: int, w: int, repeats: int
+    name: str, size: str, device: str, batch: int, h: int, w: int, repeats: int, threads: int
 ) -> dict[str, Any]:
     """Build ``name`` at ``size`` and time ``repeats`` forward+backward steps (after a warm-up)."""
     from cops.networks import build_network
 
+    if threads > 0:
+        torch.set_num_threads(threads)
     torch.manual_seed(0)
     net = build_network(name, size=size).to(device)
     net.train()
@@ -152,6 +154,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--networks", default="", help="comma-separated; default: all")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads; 0 = default")
     parser.add_argument("--one", help=argparse.SUPPRESS)
     args = parser.parse_args([] if argv is None and __name__ != "__main__" else argv)
     if args.one:  # child process: one measurement, one JSON line
@@ -176,7 +179,7 @@ def main(argv: list[str] | None = None) -> None:
             if size == "paper" and args.device.startswith("cuda"):
                 b = CUDA_PAPER_BATCH
             spec = {"name": name, "size": size, "device": args.device, "batch": b, "h": h}
-            r = _run_isolated({**spec, "w": w, "repeats": args.repeats})
+            r = _run_isolated({**spec, "w": w, "repeats": args.repeats, "threads": args.threads})
             results.append(r)
             ms, mib = _cell(r)
             print(f"  {name:18s} {size:6s} {labels[size]}: {ms} ms, {mib} MiB", flush=True)
