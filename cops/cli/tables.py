@@ -1,0 +1,113 @@
+"""``cops-sweep table | plot``: a sweep's table and plots, from its tracked runs.
+
+Thin over ``cops.tables``: the spec's ``table:`` block lays the runs out; MLflow is read by
+default, Optuna's trial user attrs with ``--source optuna`` (no tracking server needed).
+Options fall back to ``COPS_STORAGE``, ``MLFLOW_TRACKING_URI`` and ``COPS_RUNS_DIR``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
+import typer
+
+from cops.cli._common import fail
+from cops.cli.sweep import ProfileOpt, RunsDirOpt, SpecArg, StorageOpt, TrackingOpt
+
+if TYPE_CHECKING:
+    from cops.sweep import Sweep
+
+__all__ = ["register"]
+
+FORMATS = ("markdown", "latex", "csv")
+
+SourceOpt = Annotated[
+    str,
+    typer.Option("--source", help="Where the runs are read: mlflow, or optuna (no server)."),
+]
+LogOpt = Annotated[
+    bool, typer.Option("--log", help="Also log the output on the study's parent MLflow run.")
+]
+
+
+def _load(
+    spec: Path,
+    profile: str | None,
+    storage: str | None,
+    tracking_uri: str | None,
+    runs_dir: Path | None,
+    source: str,
+) -> Sweep:
+    from cops.sweep import Sweep
+    from cops.tables.sources import SOURCES
+
+    if source not in SOURCES:
+        fail(f"--source: unknown source {source!r}; expected one of {list(SOURCES)}")
+    return Sweep.load(
+        spec, profile=profile, storage=storage, tracking_uri=tracking_uri, runs_dir=runs_dir
+    )
+
+
+def table(
+    spec: SpecArg,
+    profile: ProfileOpt = None,
+    fmt: Annotated[
+        str, typer.Option("--format", "-f", help="markdown, latex or csv.")
+    ] = "markdown",
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Write to this file instead of stdout.")
+    ] = None,
+    source: SourceOpt = "mlflow",
+    compare_paper: Annotated[
+        bool, typer.Option("--compare-paper", help="Show the paper's value beside each of ours.")
+    ] = False,
+    log: LogOpt = False,
+    storage: StorageOpt = None,
+    tracking_uri: TrackingOpt = None,
+    runs_dir: RunsDirOpt = None,
+) -> None:
+    """Render a sweep's table from its tracked runs, in the layout of its table: block."""
+    from cops.tables.publish import publish_tables, sweep_table, write_atomic
+
+    if fmt not in FORMATS:
+        fail(f"--format: unknown format {fmt!r}; expected one of {list(FORMATS)}")
+    sweep = _load(spec, profile, storage, tracking_uri, runs_dir, source)
+    result = sweep_table(sweep, source=source, compare_paper=compare_paper)
+    text = result.render(fmt)
+    if out is None:
+        typer.echo(text, nl=False)
+    else:
+        write_atomic(out, text)
+        typer.echo(f"wrote {out}", err=True)
+    if log:
+        done = publish_tables(sweep, table=result, plots=False)
+        typer.echo(f"logged {len(done.files)} file(s) on run {done.parent_run_id}", err=True)
+
+
+def plot(
+    spec: SpecArg,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the PNGs.")],
+    profile: ProfileOpt = None,
+    source: SourceOpt = "mlflow",
+    log: LogOpt = False,
+    storage: StorageOpt = None,
+    tracking_uri: TrackingOpt = None,
+    runs_dir: RunsDirOpt = None,
+) -> None:
+    """Draw the plots of a sweep's table: block (metric vs swept key, per-condition bars)."""
+    from cops.tables.plots import plot_table
+    from cops.tables.publish import log_on_parent, sweep_table
+
+    sweep = _load(spec, profile, storage, tracking_uri, runs_dir, source)
+    paths = plot_table(sweep_table(sweep, source=source), out)
+    for path in paths:
+        typer.echo(str(path))
+    if log:
+        typer.echo(f"logged {len(paths)} PNG(s) on run {log_on_parent(sweep, paths)}", err=True)
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``table`` and ``plot`` to the ``cops-sweep`` app."""
+    app.command("table")(table)
+    app.command("plot")(plot)
