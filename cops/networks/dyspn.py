@@ -85,14 +85,15 @@ def ring_offsets(kernel: int) -> list[tuple[int, int]]:
 
 
 @functools.cache
-def _ring_weight(kernel: int) -> Tensor:
-    # (1, 4(k - 1), k, k) 0/1 weights; built once on the CPU (never on a meta device).
+def _ring_weight(kernel: int, device: torch.device, dtype: torch.dtype) -> Tensor:
+    # (1, 4(k - 1), k, k) 0/1 weights, built once per device and dtype: forward calls this
+    # 3T + 6 times, and a host-to-device copy each time would stall a GPU.
     c = kernel // 2
     offsets = ring_offsets(kernel)
-    weight = torch.zeros(1, len(offsets), kernel, kernel, device="cpu")
+    weight = torch.zeros(1, len(offsets), kernel, kernel)
     for i, (dy, dx) in enumerate(offsets):
         weight[0, i, c - dy, c - dx] = 1.0  # cross-correlation reads x_i at p - d_i
-    return weight
+    return weight.to(device=device, dtype=dtype)
 
 
 def ring_sum(x: Tensor, kernel: int) -> Tensor:
@@ -104,8 +105,7 @@ def ring_sum(x: Tensor, kernel: int) -> Tensor:
     Returns:
         (B, 1, H, W).
     """
-    weight = _ring_weight(kernel).to(device=x.device, dtype=x.dtype)
-    return F.conv2d(x, weight, padding=kernel // 2)
+    return F.conv2d(x, _ring_weight(kernel, x.device, x.dtype), padding=kernel // 2)
 
 
 def _ring_split(x: Tensor) -> list[Tensor]:
