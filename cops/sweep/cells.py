@@ -210,23 +210,34 @@ def resolve_cells(spec: SweepSpec, profile: str, *, source: str | None = None) -
 
 
 def check_network_options(configs: Iterable[TrainConfig], *, source: str) -> None:
-    """Build each distinct (network, options) once at the tiny size, so a bad option or value
-    fails ``validate`` instead of a trial. Costs a few tiny forward-free constructions."""
-    from cops.networks import build_network
+    """Check each config's ``network.options`` against its builder's keyword arguments.
+
+    The same rule as ``cops.networks.build_network``, without building anything (some
+    networks take seconds to construct): an unknown option fails ``validate`` instead of a
+    trial. Option *values* are checked when the network is built, in the trial.
+    """
+    import inspect
+
+    from cops.networks import NETWORKS
 
     seen: set[str] = set()
     for cfg in configs:
-        key = json.dumps([cfg.network.name, cfg.network.options], sort_keys=True, default=str)
+        name = cfg.network.name
+        key = json.dumps([name, sorted(cfg.network.options)])
         if key in seen:
             continue
         seen.add(key)
-        try:
-            build_network(cfg.network.name, size="tiny", **cfg.network.options)
-        except (TypeError, ValueError, KeyError) as exc:
+        params = inspect.signature(NETWORKS[name]).parameters
+        if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+            continue
+        accepted = sorted(p for p in params if p != "size")
+        unknown = sorted(set(cfg.network.options) - set(accepted))
+        if unknown:
             raise SpecError(
-                f"{source}: network.options: {cfg.network.name}: {exc}".replace("\n", " "),
-                field="network.options",
-            ) from None
+                f"{source}: network.options.{unknown[0]}: network {name} has no option "
+                f"{unknown[0]!r}; expected one of {accepted}",
+                field=f"network.options.{unknown[0]}",
+            )
 
 
 def trial_hash(cfg: TrainConfig) -> str:

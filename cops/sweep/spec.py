@@ -116,7 +116,7 @@ class Rule(_Frozen):
     the cells with ``data.dataset: vivid``. They run after the cell's own overrides.
     """
 
-    match: dict[str, Scalar] = Field(min_length=1)
+    match: dict[str, Any] = Field(min_length=1)
     overrides: dict[str, Any] = Field(min_length=1)
 
     @field_validator("match")
@@ -172,7 +172,7 @@ class ExplicitCell(_Frozen):
     """One row of the table: a label and the dotted overrides that define it."""
 
     label: str = Field(min_length=1)
-    overrides: dict[str, Scalar] = Field(default_factory=dict)
+    overrides: dict[str, Any] = Field(default_factory=dict)
 
     @field_validator("overrides")
     @classmethod
@@ -188,9 +188,9 @@ class GridCell(_Frozen):
     each key (the full key where two keys share a last part).
     """
 
-    grid: dict[str, list[Scalar]] = Field(min_length=1)
+    grid: dict[str, list[Any]] = Field(min_length=1)
     label: str | None = Field(None, min_length=1)
-    overrides: dict[str, Scalar] = Field(default_factory=dict)
+    overrides: dict[str, Any] = Field(default_factory=dict)
 
     @field_validator("grid")
     @classmethod
@@ -310,11 +310,14 @@ class FloatParam(_Frozen):
 
 class ChoiceParam(_Frozen):
     type: Literal["choice"]
-    choices: list[Scalar] = Field(min_length=1)
+    choices: list[Any] = Field(min_length=1)
 
     @field_validator("choices")
     @classmethod
     def _distinct(cls, v: list[Any]) -> list[Any]:
+        for x in v:
+            if not isinstance(x, Scalar):
+                raise ValueError(f"choice {x!r}: expected a scalar (null, bool, number or string)")
         if len({json.dumps(x) for x in v}) != len(v):
             raise ValueError("choices must be distinct")
         return v
@@ -376,7 +379,7 @@ class SweepSpec(_Frozen):
     base: BaseSpec = BaseSpec()
     cells: tuple[CellSpec, ...] = ()
     seeds: tuple[int, ...] = Field((0,), min_length=1)
-    objective: ObjectiveSpec = ObjectiveSpec()
+    objective: ObjectiveSpec = Field(default_factory=ObjectiveSpec)
     mode: Literal["grid", "search"] = "grid"
     search: SearchSpec | None = None
     profiles: dict[str, ProfileSpec] = Field(

@@ -39,6 +39,7 @@ __all__ = [
     "DEFAULT_HEARTBEAT_INTERVAL",
     "DEFAULT_MAX_RETRY",
     "StorageError",
+    "check_storage_url",
     "default_runs_dir",
     "default_storage_url",
     "mask_url",
@@ -133,6 +134,16 @@ def _file_lock(path: Path) -> Iterator[None]:
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
+def check_storage_url(url: str) -> None:
+    """Raise ``StorageError`` unless ``url`` is a SQLite, PostgreSQL or MySQL URL."""
+    if not url.startswith(("sqlite:", "postgresql", "mysql")):
+        raise StorageError(
+            f"storage: {mask_url(url)!r}: expected sqlite:///PATH or "
+            "postgresql+psycopg://USER@HOST/DB",
+            field="storage",
+        )
+
+
 def _begin_immediate(conn: Any) -> None:
     conn.exec_driver_sql("BEGIN IMMEDIATE")
 
@@ -159,12 +170,7 @@ def open_storage(
     import sqlalchemy
     from optuna.storages import RetryHeartbeatStaleTrialCallback
 
-    if not url.startswith(("sqlite:", "postgresql", "mysql")):
-        raise StorageError(
-            f"storage: {mask_url(url)!r}: expected sqlite:///PATH or "
-            "postgresql+psycopg://USER@HOST/DB",
-            field="storage",
-        )
+    check_storage_url(url)
     path = sqlite_path(url)
     if path is not None:
         if not create and not path.exists():

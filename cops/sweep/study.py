@@ -260,7 +260,13 @@ class Sweep:
         return list(refs.values())
 
     def check(self) -> None:
-        """The checks that build things: every distinct network with its options, once."""
+        """The checks beyond config validation: every network's options exist, and the
+        storage and tracking URLs have a usable scheme (before anything is created)."""
+        from cops.sweep.storage import check_storage_url
+        from cops.sweep.tracking import check_tracking_uri
+
+        check_storage_url(self.storage_url)
+        check_tracking_uri(self.tracking_uri)
         if self.is_search:
             configs = self._space_configs()
         else:

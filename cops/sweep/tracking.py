@@ -76,10 +76,57 @@ def git_sha() -> str:
     return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else "unknown"
 
 
+def check_tracking_uri(uri: str) -> None:
+    """Raise ``TrackingError`` for a URI ``cops`` does not log to (the ./mlruns file store)."""
+    if uri.startswith("file:") or "://" not in uri or uri.rstrip("/").endswith("mlruns"):
+        raise TrackingError(
+            f"tracking-uri: {mask_url(uri)!r}: the ./mlruns file store is not supported; "
+            "use sqlite:///PATH/mlflow.db or http://HOST:PORT",
+            field="tracking_uri",
+        )
+    if not uri.startswith(("sqlite:", "http:", "https:", "postgresql", "mysql", "databricks")):
+        raise TrackingError(
+            f"tracking-uri: {mask_url(uri)!r}: expected sqlite:///PATH, http(s)://HOST:PORT "
+            "or a database URL",
+            field="tracking_uri",
+        )
+
+
 def _param_value(value: Any) -> str:
     # Exactly how Lightning's MLFlowLogger writes a param, so that a training loop logging the
     # same key never conflicts (MLflow params are immutable).
     return str(value)[:250]
+
+
+_FAST_SQLITE: set[str] = set()
+
+
+def _fast_sqlite(path: Path) -> None:
+    """WAL mode and ``synchronous=NORMAL`` on the connections MLflow opens to ``path``.
+
+    MLflow commits ~20 times per run it creates and finishes; with SQLite's default rollback
+    journal each commit is an fsync (8 ms here), most of a trial's tracking cost. MLflow
+    opens its engine itself, so this hooks the connect event of every SQLAlchemy engine in
+    the process and acts only on connections to this one file.
+    """
+    target = os.path.realpath(path)
+    if target in _FAST_SQLITE:
+        return
+    _FAST_SQLITE.add(target)
+    import sqlite3
+
+    from sqlalchemy import event
+    from sqlalchemy.engine import Engine
+
+    def on_connect(dbapi_connection: Any, _record: Any) -> None:
+        if not isinstance(dbapi_connection, sqlite3.Connection):
+            return
+        row = dbapi_connection.execute("PRAGMA database_list").fetchone()
+        if row is not None and row[2] and os.path.realpath(row[2]) == target:
+            dbapi_connection.execute("PRAGMA journal_mode=WAL")
+            dbapi_connection.execute("PRAGMA synchronous=NORMAL")
+
+    event.listen(Engine, "connect", on_connect)
 
 
 @contextlib.contextmanager
@@ -101,18 +148,7 @@ class Tracker:
     """The MLflow side of one study, through an ``MlflowClient`` bound to ``uri``."""
 
     def __init__(self, uri: str, *, study: str, profile: str) -> None:
-        if uri.startswith("file:") or uri.rstrip("/").endswith("mlruns"):
-            raise TrackingError(
-                f"tracking-uri: {uri!r}: the ./mlruns file store is not supported; "
-                "use sqlite:///PATH/mlflow.db or http://HOST:PORT",
-                field="tracking_uri",
-            )
-        if not uri.startswith(("sqlite:", "http:", "https:", "postgresql", "mysql", "databricks")):
-            raise TrackingError(
-                f"tracking-uri: {mask_url(uri)!r}: expected sqlite:///PATH, http(s)://HOST:PORT "
-                "or a database URL",
-                field="tracking_uri",
-            )
+        check_tracking_uri(uri)
         self.uri = uri
         self.study = study
         self.profile = profile
@@ -125,6 +161,9 @@ class Tracker:
         if self._client is None:
             from mlflow.tracking import MlflowClient
 
+            path = sqlite_path(self.uri)
+            if path is not None:
+                _fast_sqlite(path)
             # The first client of a fresh SQLite store runs its migrations: two processes
             # doing that at once collide ("duplicate column"), hence the lock.
             with _sqlite_lock(self.uri):

@@ -1,7 +1,7 @@
 """``cops-sweep validate``: check a spec completely, run nothing, create nothing.
 
 Every profile's every cell must resolve to a valid TrainConfig (unknown keys, bad values and
-unregistered networks are named), every distinct network must build with its options, and
+unregistered networks are named), every network option must be one its builder takes, and
 search spaces must resolve at their bounds and choices. No storage, tracking store or folder
 is opened.
 """

@@ -115,25 +115,50 @@ class _Heartbeat:
             self._thread.join()
 
 
-@contextlib.contextmanager
-def _signals_interrupt() -> Iterator[None]:
-    """SIGTERM and SIGINT raise ``Interrupted`` once (Lightning turns a KeyboardInterrupt into
-    ``SystemExit``; a second signal during the bookkeeping is ignored)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    fired = False
+class _Stop:
+    """A stop request from SIGTERM/SIGINT, delivered where it is safe.
 
-    def handler(signum: int, frame: FrameType | None) -> None:
-        nonlocal fired
-        if fired:
+    While a trial's objective runs (or the worker idles) the signal raises ``Interrupted``
+    at once; during the claim and the bookkeeping it only sets ``requested``, checked after
+    the trial is recorded, so a signal never leaves a trial half-recorded. Lightning would
+    turn a KeyboardInterrupt into ``SystemExit`` and ignore further Ctrl-C; with this handler
+    it sees ``Interrupted`` and re-raises it. A second signal is ignored.
+    """
+
+    def __init__(self) -> None:
+        self.requested: str | None = None
+        self.armed = False
+
+    def handler(self, signum: int, frame: FrameType | None) -> None:
+        if self.requested is not None:
             return
-        fired = True
-        raise Interrupted(signal.Signals(signum).name)
+        self.requested = signal.Signals(signum).name
+        if self.armed:
+            raise Interrupted(self.requested)
 
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+    def check(self) -> None:
+        if self.requested is not None:
+            raise Interrupted(self.requested)
+
+    @contextlib.contextmanager
+    def interruptible(self) -> Iterator[None]:
+        self.check()
+        self.armed = True
+        try:
+            yield
+        finally:
+            self.armed = False
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[_Stop]:
+    stop = _Stop()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop  # signals are delivered to the main thread only
+        return
+    previous = {s: signal.signal(s, stop.handler) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
-        yield
+        yield stop
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
@@ -185,9 +210,10 @@ def run_worker(
     tracker = Tracker(sweep.tracking_uri, study=sweep.name, profile=sweep.profile)
     tracker.ensure_study(description=sweep.spec.description)
     report = WorkerReport(outcomes=[])
-    with _signals_interrupt():
+    with _stop_on_signals() as stop:
         try:
             while max_trials is None or len(report.outcomes) < max_trials:
+                stop.check()
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
                     optuna.storages.fail_stale_trials(study)
@@ -198,9 +224,12 @@ def run_worker(
                     )
                     if not forever and not running:
                         break
-                    time.sleep(poll_interval)
+                    with stop.interruptible():
+                        time.sleep(poll_interval)
                     continue
-                outcome = _run_trial(sweep, study, trial_id, tracker, objective, options or {})
+                outcome = _run_trial(
+                    sweep, study, trial_id, tracker, objective, options or {}, stop
+                )
                 report.outcomes.append(outcome)
                 if on_outcome is not None:
                     on_outcome(outcome)
@@ -216,6 +245,7 @@ def _run_trial(
     tracker: Tracker,
     objective: Objective,
     options: Mapping[str, Any],
+    stop: _Stop,
 ) -> TrialOutcome:
     import optuna
     from optuna.trial import TrialState
@@ -242,7 +272,10 @@ def _run_trial(
             ckpt_dir = sweep.ckpt_dir(setup.cell_id, setup.seed)
             last_epoch = read_checkpoint_epoch(ckpt_dir / "last.ckpt")
             resume = None if last_epoch is None else last_epoch + 1
-            attrs: dict[str, Any] = {"git_sha": git_sha(), "host": socket.gethostname()}
+            attrs: dict[str, Any] = {
+                "git_sha": git_sha(),
+                "worker": f"{socket.gethostname()}:{os.getpid()}",
+            }
             if resume is not None:
                 attrs["resume_epoch"] = resume
             if sweep.is_search:
@@ -288,7 +321,8 @@ def _run_trial(
             )
             t0 = time.perf_counter()
             try:
-                result = objective(ctx)
+                with stop.interruptible():
+                    result = objective(ctx)
             finally:
                 fit_seconds = time.perf_counter() - t0
             metrics = {k: float(v) for k, v in result.items() if _finite(v)}

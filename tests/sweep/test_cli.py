@@ -1,0 +1,126 @@
+"""The command line: bad specs exit 2 with one line naming the field and create nothing."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+from cops.cli import main
+from tests.sweep.conftest import SWEEPS, cli_args, tiny_spec, write_spec
+
+
+def _cli(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    old = sys.argv
+    sys.argv = ["cops-sweep", *args]
+    try:
+        main()
+        code = 0
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    finally:
+        sys.argv = old
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def _files(root: Path) -> set[Path]:
+    return {p.relative_to(root) for p in root.rglob("*")}
+
+
+BAD = {
+    "unknown key": (lambda s: s.update(seeds_=[1]), "seeds_: unknown key"),
+    "unknown network": (
+        lambda s: s["base"]["overrides"].update({"network.name": "resnet50"}),
+        "network.name: unknown network 'resnet50'",
+    ),
+    "inverted range": (
+        lambda s: (
+            s.pop("cells"),
+            s.update(
+                mode="search",
+                search={
+                    "n_trials": 2,
+                    "space": {"optim.lr": {"type": "float", "low": 1.0, "high": 0.1}},
+                },
+            ),
+        ),
+        "search.space.optim.lr: inverted range",
+    ),
+    "empty grid": (
+        lambda s: s["cells"][1]["grid"].update({"loss.contrastive.n": []}),
+        "cells[1].grid: loss.contrastive.n: empty grid",
+    ),
+    "duplicate labels": (
+        lambda s: s["cells"].append({"label": "L_base", "overrides": {"optim.lr": 0.3}}),
+        "cells[2].label: duplicate label 'L_base'",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+@pytest.mark.parametrize("command", ["validate", "run", "status", "worker"])
+def test_bad_spec_exits_2_names_the_field_and_creates_nothing(
+    case: str, command: str, workdir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    mutate, needle = BAD[case]
+    spec = tiny_spec()
+    mutate(spec)
+    path = write_spec(workdir / "bad.yaml", spec)
+    before = _files(workdir)
+    args = [command, str(path)]
+    if command != "validate":
+        args += cli_args(workdir, heartbeat=command != "status")
+    if command == "run":
+        args += ["--workers", "2", "--objective", "trivial"]
+    code, _, err = _cli(args, capsys)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert needle in lines[0]
+    assert str(path) in lines[0]
+    assert _files(workdir) == before  # no database, no runs folder, no log
+    assert not (workdir / "cops-runs").exists() and not (workdir / "mlruns").exists()
+
+
+def test_unknown_profile_exits_2_and_creates_nothing(
+    workdir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = write_spec(workdir / "ok.yaml", tiny_spec())
+    for command in ("validate", "run"):
+        code, _, err = _cli([command, str(path), "--profile", "nightly"], capsys)
+        assert code == 2
+        assert "profile: unknown profile 'nightly'" in err
+    assert _files(workdir) == {Path("ok.yaml")}
+
+
+def test_bad_storage_url_exits_2(workdir: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = write_spec(workdir / "ok.yaml", tiny_spec())
+    code, _, err = _cli(
+        ["run", str(path), "--storage", "redis://u:secret@host/0", "--objective", "trivial"], capsys
+    )
+    assert code == 2
+    assert err.startswith("error: storage:") and "secret" not in err
+    code, _, err = _cli(["run", str(path), "--objective", "nope"], capsys)
+    assert code == 2 and "--objective: unknown objective 'nope'" in err
+    assert _files(workdir) == {Path("ok.yaml")}
+
+
+def test_validate_prints_every_profile(workdir: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, err = _cli(["validate", str(SWEEPS / "ablation_contr.yaml")], capsys)
+    assert code == 0, err
+    assert "ablation_contr (grid)" in out
+    assert "paper (8 trials: 8 cells x 1 seeds)" in out and "synthetic (8 trials" in out
+    assert _files(workdir) == set()
+
+
+def test_status_and_studies_on_an_empty_store_create_nothing(
+    workdir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = write_spec(workdir / "ok.yaml", tiny_spec())
+    code, out, _ = _cli(["status", str(path), *cli_args(workdir, heartbeat=False)], capsys)
+    assert code == 0 and "tiny@paper" in out and "0/3 done" in out
+    code, out, _ = _cli(["studies", "--storage", f"sqlite:///{workdir / 'optuna.db'}"], capsys)
+    assert code == 0 and "no studies" in out
+    assert _files(workdir) == {Path("ok.yaml")}

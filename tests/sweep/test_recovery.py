@@ -1,0 +1,152 @@
+"""Recovery: an interrupted run resumes, a worker killed mid-trial is retried from its
+checkpoint, and nothing runs twice."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+
+from mlflow.tracking import MlflowClient
+
+from cops.sweep import Sweep, run_sweep, run_worker, schema, trivial_objective
+from cops.sweep.objectives import read_checkpoint_epoch
+from tests.sweep.conftest import cli_args, cops_sweep, sweep_options, tiny_spec, write_spec
+
+
+def _wait(what: str, condition: Callable[[], bool], timeout: float = 240.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.2)
+
+
+def _running_with_checkpoint(sweep: Sweep) -> list:
+    """RUNNING trials whose checkpoint already holds a finished epoch."""
+    study = sweep.study()
+    if study is None:
+        return []
+    out = []
+    for t in study.get_trials(deepcopy=False):
+        if t.state.name == "RUNNING" and "cell" in t.user_attrs:
+            ckpt = sweep.ckpt_dir(t.user_attrs["cell"], t.user_attrs["seed"]) / "last.ckpt"
+            if read_checkpoint_epoch(ckpt) is not None:
+                out.append(t)
+    return out
+
+
+def _one_complete_per_cell(sweep: Sweep) -> None:
+    frame = sweep.results()
+    done = frame[frame[schema.COL_STATE] == "COMPLETE"]
+    pairs = Counter(zip(done[schema.COL_CELL], done[schema.COL_SEED], strict=True))
+    assert len(pairs) == sweep.expected() and set(pairs.values()) == {1}
+
+
+def test_an_interrupted_run_resumes_only_what_is_missing(stores: Path) -> None:
+    path = write_spec(stores / "grid.yaml", tiny_spec(cells=4))
+    sweep = Sweep.load(path, profile="synthetic", **sweep_options(stores))
+    proc = cops_sweep(
+        "run",
+        str(path),
+        "--profile",
+        "synthetic",
+        "--workers",
+        "2",
+        "--objective",
+        "trivial",
+        "--trial-seconds",
+        "6",  # 3 epochs of 2 s: time to stop one in the middle
+        "--no-progress",
+        *cli_args(stores),
+        cwd=stores,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+    try:
+        _wait("a trial past its first epoch", lambda: bool(_running_with_checkpoint(sweep)))
+    except AssertionError:
+        proc.kill()
+        raise
+    proc.send_signal(signal.SIGINT)  # Ctrl-C on the coordinator only: it stops the workers
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130, out.decode()
+
+    study = sweep.study()
+    assert study is not None
+    trials = study.get_trials()
+    assert not [t for t in trials if t.state.name == "RUNNING"]  # every worker cleaned up
+    stopped = [t for t in trials if t.state.name == "FAIL"]
+    assert stopped and all(t.user_attrs["error"].startswith("interrupted") for t in stopped)
+    copies = [t for t in trials if t.state.name == "WAITING" and "failed_trial" in t.system_attrs]
+    assert sorted(t.system_attrs["failed_trial"] for t in copies) == sorted(
+        t.number for t in stopped
+    )
+    client = MlflowClient(tracking_uri=sweep.tracking_uri)
+    for t in stopped:
+        assert client.get_run(t.user_attrs["run_id"]).info.status == "KILLED"
+    done_before = {t.number for t in trials if t.state.name == "COMPLETE"}
+
+    # Re-running does only what is missing, and the stopped trials resume from checkpoints.
+    assert run_sweep(sweep, workers=0).enqueued.added == 0
+    report = run_worker(sweep, objective=trivial_objective)
+    assert {o.state for o in report.outcomes} == {"COMPLETE"}
+    assert len(report.outcomes) == 4 - len(done_before)
+    _one_complete_per_cell(sweep)
+    finished = {t.number: t for t in study.get_trials()}
+    for copy in copies:
+        again = finished[copy.number]
+        assert again.state.name == "COMPLETE"
+        assert again.user_attrs["resume_epoch"] >= 1
+        assert again.user_attrs["metrics"]["resumed_from"] >= 1
+        assert again.user_attrs["error"] is None  # the stopped attempt's error is not inherited
+    assert {n for n, t in finished.items() if t.state.name == "COMPLETE"} >= done_before
+
+
+def test_a_killed_worker_is_retried_from_its_checkpoint(stores: Path) -> None:
+    path = write_spec(stores / "grid.yaml", tiny_spec(cells=2))
+    sweep = Sweep.load(path, profile="synthetic", **sweep_options(stores))
+    run_sweep(sweep, workers=0)
+    worker = cops_sweep(
+        "worker",
+        str(path),
+        "--profile",
+        "synthetic",
+        "--objective",
+        "trivial",
+        "--trial-seconds",
+        "9",
+        *cli_args(stores),
+        cwd=stores,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        _wait("a trial past its first epoch", lambda: bool(_running_with_checkpoint(sweep)))
+    finally:
+        worker.send_signal(signal.SIGKILL)  # no handler, no cleanup: the trial stays RUNNING
+        worker.wait(timeout=60)
+    study = sweep.study()
+    assert study is not None
+    (victim,) = [t for t in study.get_trials() if t.state.name == "RUNNING"]
+    victim_run = victim.user_attrs["run_id"]
+
+    # Another worker waits for the silent trial to go stale (heartbeat), fails it, re-queues
+    # it, and resumes it from the checkpoint folder of its cell and seed.
+    report = run_worker(sweep, objective=trivial_objective, poll_interval=0.5)
+    assert {o.state for o in report.outcomes} == {"COMPLETE"}
+    trials = {t.number: t for t in study.get_trials()}
+    assert trials[victim.number].state.name == "FAIL"
+    (retry,) = [t for t in trials.values() if t.system_attrs.get("failed_trial") == victim.number]
+    assert retry.state.name == "COMPLETE"
+    assert retry.user_attrs["cell"] == victim.user_attrs["cell"]
+    assert retry.user_attrs["resume_epoch"] >= 1
+    assert retry.user_attrs["metrics"]["resumed_from"] >= 1
+    _one_complete_per_cell(sweep)
+    client = MlflowClient(tracking_uri=sweep.tracking_uri)
+    dead = client.get_run(victim_run)
+    assert dead.info.status == "FAILED"  # reconciled, not RUNNING forever
+    assert dead.data.tags[schema.TAG_STATE] == "FAIL"
+    assert client.get_run(retry.user_attrs["run_id"]).info.status == "FINISHED"
