@@ -12,6 +12,7 @@ from collections.abc import Callable
 from typing import Any
 
 from cops.networks.base import DepthNetwork, NetOutput
+from cops.networks.completionformer import build_completionformer
 from cops.networks.cspn import build_cspn
 from cops.networks.dyspn import build_dyspn
 from cops.networks.guidenet import build_guidenet
@@ -24,6 +25,7 @@ __all__ = ["NETWORKS", "SIZES", "DepthNetwork", "NetOutput", "build_network"]
 SIZES: tuple[str, ...] = ("paper", "small", "tiny")
 
 NETWORKS: dict[str, Callable[..., DepthNetwork]] = {
+    "completionformer": build_completionformer,
     "cspn": build_cspn,
     "dyspn": build_dyspn,
     "guidenet": build_guidenet,
