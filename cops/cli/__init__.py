@@ -37,9 +37,9 @@ def version() -> None:
 
 def _register_all() -> None:
     # One line per command module; each keeps its own imports lazy.
-    from cops.cli import sweep, tables, train
+    from cops.cli import data, sweep, tables, train
 
-    modules: list[object] = [train, sweep, tables]
+    modules: list[object] = [train, sweep, tables, data]
     for module in modules:
         module.register(app)  # type: ignore[attr-defined]
 

@@ -66,6 +66,7 @@ class DepthDataset(Dataset[Sample], abc.ABC):
         root: the dataset root.
         split: the split name (the dataset's ``DATASET_INFO`` lists them).
         refs: the frames of this split, after striding.
+        all_refs: every frame of the split's sequences (for checking and precomputing).
         sequences: every frame stem of each sequence in order (for group-wise options).
         modality: ``thermal`` or ``rgb``.
         crop: (H, W) random training crop (train split only); None = the full frame.
@@ -85,6 +86,7 @@ class DepthDataset(Dataset[Sample], abc.ABC):
         root: Path,
         split: str,
         refs: list[FrameRef],
+        all_refs: list[FrameRef],
         sequences: dict[str, list[str]],
         modality: str,
         crop: tuple[int, int] | None,
@@ -97,6 +99,7 @@ class DepthDataset(Dataset[Sample], abc.ABC):
         self.root = Path(root)
         self.split = split
         self.refs = refs
+        self.all_refs = all_refs
         self.sequences = sequences
         self.modality = modality
         self.train = split == "train"
@@ -143,6 +146,15 @@ class DepthDataset(Dataset[Sample], abc.ABC):
         """Cache files this split needs that do not exist (empty without a cache)."""
         paths = (self.pseudo_path(r) for r in self.refs)
         return [p for p in paths if p is not None and not p.is_file()]
+
+    def check_frame(self, ref: FrameRef) -> tuple[int, int]:
+        """Read every dataset file of ``ref`` that an item needs (not the pseudo-depth cache);
+        a bad one raises ``DataError``. Returns the image (H, W)."""
+        image = self._read_image(ref)
+        shape = (int(image.shape[0]), int(image.shape[1]))
+        self._read_depths(ref, shape)
+        self._intrinsics(ref)
+        return shape
 
     def load_frame(self, index: int) -> Frame:
         """The frame in sensor units with all its depth maps, before any augmentation."""

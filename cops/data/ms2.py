@@ -175,6 +175,7 @@ class MS2Dataset(DepthDataset):
             root=root,
             split=split,
             refs=refs,
+            all_refs=all_refs,
             sequences=stems,
             modality=modality,
             crop=crop,

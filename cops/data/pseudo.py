@@ -190,7 +190,8 @@ def precompute(
     progress: bool = True,
     source: str | None = None,
 ) -> tuple[int, int]:
-    """Fill the cache for every frame of ``datasets``; frames already cached are skipped, so
+    """Fill the cache for every frame of ``datasets`` (all frames of their sequences, whatever
+    the stride); frames already cached are skipped, so
     an interrupted run resumes where it stopped. Each file is written atomically.
 
     Returns:
@@ -198,7 +199,7 @@ def precompute(
     """
     todo: dict[str, tuple[DepthDataset, int]] = {}
     for ds in datasets:
-        for i, ref in enumerate(ds.refs):
+        for i, ref in enumerate(ds.all_refs):
             todo.setdefault(ref.key, (ds, i))
     if not todo:
         raise DataError(f"{cache_dir}: no frames to compute pseudo-depth for")
@@ -223,7 +224,7 @@ def precompute(
         )
         for key in missing:
             ds, i = todo[key]
-            ref = ds.refs[i]
+            ref = ds.all_refs[i]
             image = ds._read_image(ref)
             depth = np.asarray(provider.predict(image), dtype=np.float32)
             if depth.shape != image.shape[:2]:

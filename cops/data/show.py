@@ -113,6 +113,8 @@ def render_panel(
     if pseudo_dir is None:
         caches = sorted((root / "pseudo_depth").glob("*/"), key=lambda p: p.name != "synthetic")
         pseudo_dir = caches[0] if caches else None
+    elif not Path(pseudo_dir).is_dir():
+        pseudo_dir = None  # shown as "no pseudo-depth cache"
     ds = build_dataset(
         name,
         root=root,

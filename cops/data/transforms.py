@@ -119,7 +119,8 @@ def zoom(frame: Frame, scale: float) -> Frame:
 
 
 def hflip(frame: Frame) -> Frame:
-    """Mirror left-right: ``u' = W - 1 - u``; K keeps fx > 0 and mirrors the principal point."""
+    """Mirror left-right: ``u' = W - 1 - u``. The result is the view of the mirrored world
+    (x -> -x), for which K keeps fx > 0 and gets the mirrored principal point."""
     w = frame.size[1]
     K = frame.K.copy()
     K[0, 2] = (w - 1) - K[0, 2]

@@ -142,6 +142,7 @@ class ViViDDataset(DepthDataset):
             root=root,
             split=split,
             refs=refs,
+            all_refs=all_refs,
             sequences=stems,
             modality=modality,
             crop=crop,

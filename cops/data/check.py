@@ -1,0 +1,78 @@
+"""Validate a dataset tree file by file before anything trains on it.
+
+``check_dataset("ms2", root)`` reads every file that any split's items need (frames, depth
+maps, calibration, cached pseudo-depth): a missing file named by a split, a wrong bit depth,
+channel count or shape, or an unreadable PNG raises ``DataError`` with one line naming the
+file and what was expected. It returns per-split counts.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+__all__ = ["SplitReport", "check_dataset"]
+
+
+@dataclass
+class SplitReport:
+    """What a split holds.
+
+    Attributes:
+        split: the split name.
+        sequences: sequences present.
+        frames: every frame of those sequences.
+        samples: items at the official stride (what training / evaluation iterate).
+        pseudo: model id -> frames with cached pseudo-depth.
+        notes: warnings (e.g. ViViD sequences missing on disk).
+    """
+
+    split: str
+    sequences: int
+    frames: int
+    samples: int
+    pseudo: dict[str, int] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+
+def check_dataset(
+    name: str, root: Path | str, *, modality: str = "thermal", progress: bool = False
+) -> list[SplitReport]:
+    """Check every file of every split of ``root``; see the module docstring."""
+    from rich.progress import Progress
+
+    from cops.data import DATASET_INFO, build_dataset
+    from cops.data.errors import DataError
+    from cops.data.io import read_depth_png
+    from cops.data.pseudo import cache_path
+
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(f"{root}: not a folder (expected a {name} dataset root)")
+    caches = sorted(p for p in (root / "pseudo_depth").glob("*") if p.is_dir())
+    reports = []
+    datasets = []
+    for split in DATASET_INFO[name].splits:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            ds = build_dataset(name, root=root, split=split, modality=modality)
+        notes = [str(w.message) for w in caught]
+        datasets.append(ds)
+        reports.append(
+            SplitReport(split, len(ds.sequences), len(ds.all_refs), len(ds), notes=notes)
+        )
+    total = sum(len(ds.all_refs) for ds in datasets)
+    with Progress(disable=not progress, transient=True) as bar:
+        task = bar.add_task(f"checking {root}", total=total)
+        for ds, report in zip(datasets, reports, strict=True):
+            for ref in ds.all_refs:
+                shape = ds.check_frame(ref)
+                for cache in caches:  # an incomplete cache is reported, a bad file is an error
+                    path = cache_path(cache, ref.key, modality)
+                    found = path.is_file()
+                    if found:
+                        read_depth_png(path, shape=shape, context=ds.context(ref))
+                    report.pseudo[cache.name] = report.pseudo.get(cache.name, 0) + found
+                bar.advance(task)
+    return reports
