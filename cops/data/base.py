@@ -147,6 +147,15 @@ class DepthDataset(Dataset[Sample], abc.ABC):
         paths = (self.pseudo_path(r) for r in self.refs)
         return [p for p in paths if p is not None and not p.is_file()]
 
+    def read_image(self, ref: FrameRef) -> np.ndarray:
+        """The stored frame: thermal (H, W) uint16 raw counts or RGB (H, W, 3) uint8."""
+        return self._read_image(ref)
+
+    def input_frame(self, index: int) -> Frame:
+        """Item ``index`` in sensor units as evaluation sees it (no augmentation; ViViD's
+        sparse points drawn): what ``__getitem__`` normalises."""
+        return self._finish_sparse(self.load_frame(index), index)
+
     def check_frame(self, ref: FrameRef) -> tuple[int, int]:
         """Read every dataset file of ``ref`` that an item needs (not the pseudo-depth cache);
         a bad one raises ``DataError``. Returns the image (H, W)."""
@@ -218,6 +227,16 @@ class DepthDataset(Dataset[Sample], abc.ABC):
             x01 = groupwise_rearrange(x01, group01, bins=30)
         return normalize_thermal(x01)
 
+    def _position(self, ref: FrameRef) -> int:
+        """Index of ``ref`` in its sequence (a lazily built lookup: sequences are long)."""
+        if not hasattr(self, "_positions"):
+            self._positions = {
+                (seq, stem): i
+                for seq, stems in self.sequences.items()
+                for i, stem in enumerate(stems)
+            }
+        return self._positions[(ref.sequence, ref.stem)]
+
     @property
     def _needs_group(self) -> bool:
         return self.modality == "thermal" and (
@@ -228,7 +247,7 @@ class DepthDataset(Dataset[Sample], abc.ABC):
         """(G, H, W) the frame's temporal neighbours as raw / 2^14, with the same jitter."""
         ref = self.refs[index]
         stems = self.sequences[ref.sequence]
-        k = stems.index(ref.stem)
+        k = self._position(ref)
         images = []
         for stem in stems[max(0, k - GROUP_RADIUS) : k + GROUP_RADIUS + 1]:
             img = self._read_image(replace(ref, stem=stem)).astype(np.float32)

@@ -40,6 +40,7 @@ def check_dataset(
     name: str, root: Path | str, *, modality: str = "thermal", progress: bool = False
 ) -> list[SplitReport]:
     """Check every file of every split of ``root``; see the module docstring."""
+    from rich.console import Console
     from rich.progress import Progress
 
     from cops.data import DATASET_INFO, build_dataset
@@ -63,7 +64,7 @@ def check_dataset(
             SplitReport(split, len(ds.sequences), len(ds.all_refs), len(ds), notes=notes)
         )
     total = sum(len(ds.all_refs) for ds in datasets)
-    with Progress(disable=not progress, transient=True) as bar:
+    with Progress(console=Console(stderr=True), disable=not progress, transient=True) as bar:
         task = bar.add_task(f"checking {root}", total=total)
         for ds, report in zip(datasets, reports, strict=True):
             for ref in ds.all_refs:

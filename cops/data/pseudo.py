@@ -216,16 +216,17 @@ def precompute(
     missing = [k for k in keys if not cache_path(cache_dir, k, modality).is_file()]
     skipped = len(keys) - len(missing)
     computed = 0
+    from rich.console import Console
     from rich.progress import Progress
 
-    with Progress(disable=not progress, transient=False) as bar:
+    with Progress(console=Console(stderr=True), disable=not progress) as bar:
         task = bar.add_task(
             f"pseudo-depth ({provider.model_id})", total=len(keys), completed=skipped
         )
         for key in missing:
             ds, i = todo[key]
             ref = ds.all_refs[i]
-            image = ds._read_image(ref)
+            image = ds.read_image(ref)
             depth = np.asarray(provider.predict(image), dtype=np.float32)
             if depth.shape != image.shape[:2]:
                 raise DataError(

@@ -128,7 +128,7 @@ def render_panel(
             f"index {index}: split {split} of {root} has {len(ds)} samples (0..{len(ds) - 1})"
         )
     ref = ds.refs[index]
-    frame = ds._finish_sparse(ds.load_frame(index), index)
+    frame = ds.input_frame(index)
     h = max(192, min(256, frame.size[0] * 3))
 
     def thermal_tile(raw: np.ndarray) -> np.ndarray:
@@ -146,7 +146,7 @@ def render_panel(
         other_ds = build_dataset(
             name, root=root, split=split, modality=other, sample_step=sample_step
         )
-        other_img: np.ndarray | None = other_ds._read_image(ref)
+        other_img: np.ndarray | None = other_ds.read_image(ref)
     except DataError:
         other_img = None
     image = frame.image.astype(np.uint16 if modality == "thermal" else np.uint8)

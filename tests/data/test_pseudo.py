@@ -111,7 +111,7 @@ def test_cache_hit_does_not_call_the_model_and_resumes(ms2_copy: Path) -> None:
     # A training dataset only reads the cache: the values round-trip at 1/256 m.
     ds = build_dataset("ms2", root=ms2_copy, split="test_day", pseudo_dir=cache)
     item = ds[0]
-    raw = ds._read_image(ds.refs[0])
+    raw = ds.read_image(ds.refs[0])
     expected = 10.0 + float(raw.mean()) / 1000
     assert float(item["pseudo"].mean()) == pytest.approx(expected, abs=1 / 256)
     assert not list(cache.rglob("*.tmp"))  # atomic writes leave no temporary files
