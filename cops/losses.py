@@ -47,6 +47,15 @@ SI_MIN_DEPTH = 1e-3
 #: band of 41 classes is 60 x 2460 = 0.15M, far below this).
 CHUNK_ELEMS = 1 << 22
 
+#: The contrastive loss keeps its forward exponentials for backward up to this many bytes
+#: (one multiply-add per pair less in backward) and recomputes the rest.
+SAVED_BLOCK_BYTES = 256 << 20
+
+#: Consecutive pseudo-classes share one block while it has fewer entries than this (per-call
+#: overhead dominates small blocks), or while at least this fraction of its entries are wanted.
+MERGE_BELOW_ELEMS = 1 << 16
+MERGE_MIN_FILL = 0.75
+
 
 def _zero_with_graph(x: Tensor) -> Tensor:
     """A 0-dim zero connected to ``x``'s graph, so ``backward()`` works (and gives zeros).
@@ -223,34 +232,89 @@ def _sample_per_class(
     return _Samples(flat, img, y)
 
 
-class _Chunk(NamedTuple):
-    """Queries ``rows`` of one pseudo-class, against their band ``cols`` of reference samples.
+class _Block(NamedTuple):
+    """Rows ``[r0, r1)`` (queries) against columns ``[c0, c1)`` (references) of the sorted
+    samples. ``masked``: the block spans several (image, class) groups, so each row keeps only
+    its own column range (single-group blocks are exact and skip the mask)."""
 
-    All rows share a class, so the band, the positive columns ``[pos0, pos1)`` (``|dy| <
-    psi_min``, the query itself included) and the negative columns (the rest of the band:
-    ``[col0, pos0)`` and ``[pos1, col1)``) are contiguous ranges of the sorted samples.
+    r0: int
+    r1: int
+    c0: int
+    c1: int
+    masked: bool
+
+
+class _Plan(NamedTuple):
+    """Which blocks of the sorted sample-by-sample similarity matrix the loss needs.
+
+    ``neg`` covers each unordered negative pair once: row ``q`` against its negatives above
+    its class, columns ``[pos1[q], band1[q])`` (``psi_min <= y_k - y_q <= psi_max``, same
+    image); the negatives below come from the other sample's row, by symmetry of ``s``.
+    ``pos``: each counted query against its positive region ``[pos0[q], pos1[q])``
+    (``|y_q - y_k| < psi_min``, the query itself included and masked out).
     """
 
-    row0: int
-    row1: int
-    col0: int
-    col1: int
-    pos0: int
-    pos1: int
+    neg: list[_Block]
+    pos: list[_Block]
+    pos0: Tensor  # (M,) long
+    pos1: Tensor  # (M,) long
+    band1: Tensor  # (M,) long
+    n_pos: Tensor  # (M,) |P(q)|, clamped to >= 1 (only counted rows use it)
 
 
-def _plan_chunks(
-    samples: _Samples, *, psi_min: int, psi_max: int | None, max_elems: int
-) -> list[_Chunk]:
-    """Split the sorted samples into query chunks whose band fits in ``max_elems``.
+def _merge_spans(
+    spans: list[tuple[int, int, int, int]],
+    *,
+    max_elems: int,
+    min_elems: int,
+    min_fill: float,
+) -> list[_Block]:
+    """Greedily merge consecutive groups' (r0, r1, c0, c1) spans into blocks.
 
-    One chunk per (image, class) group that has at least one query with a non-empty P(q) and
-    N(q) (the others contribute nothing, eq. 4-5, method.md section 4.6); groups larger than
-    the budget are split by rows.
+    A block grows while it stays under ``max_elems`` entries and either is small (under
+    ``min_elems``: per-call overhead dominates there) or at least ``min_fill`` of its entries are
+    wanted (the union of banded windows wastes the rest). A group too big for ``max_elems`` on
+    its own is split by rows.
     """
-    if samples.cls.numel() == 0:
-        return []
+    blocks: list[_Block] = []
+    cur: list[int] | None = None  # [r0, r1, c0, c1, wanted entries, groups]
+
+    def flush() -> None:
+        if cur is not None and cur[4] > 0:
+            blocks.append(_Block(cur[0], cur[1], cur[2], cur[3], masked=cur[5] > 1))
+
+    for r0, r1, c0, c1 in spans:
+        wanted = (r1 - r0) * (c1 - c0)
+        if cur is not None and cur[1] == r0:
+            total = (r1 - cur[0]) * (c1 - cur[2])
+            if total <= max_elems and (total <= min_elems or cur[4] + wanted >= min_fill * total):
+                cur[1], cur[3], cur[4], cur[5] = r1, c1, cur[4] + wanted, cur[5] + 1
+                continue
+        flush()
+        cur = None
+        if wanted == 0:
+            continue
+        if wanted > max_elems:
+            step = max(1, max_elems // (c1 - c0))
+            blocks.extend(_Block(s, min(s + step, r1), c0, c1, False) for s in range(r0, r1, step))
+        else:
+            cur = [r0, r1, c0, c1, wanted, 1]
+    flush()
+    return blocks
+
+
+def _plan_blocks(samples: _Samples, *, psi_min: int, psi_max: int | None, max_elems: int) -> _Plan:
+    """Cover the band of the similarity matrix with blocks of at most ``max_elems`` entries.
+
+    Samples are sorted by (image, class), so for one (image, class) group the positives and
+    the upper negatives are contiguous column ranges. A query has a loss only if it has a
+    positive (another sample within ``psi_min``) and a negative on either side (eq. 4-5,
+    method.md section 4.6), but every sample still serves as a negative for the others.
+    """
     y, img = samples.cls, samples.batch
+    empty = y.new_zeros(0)
+    if y.numel() == 0:
+        return _Plan([], [], empty, empty, empty, empty)
     y_min, y_max = int(y.min()), int(y.max())
     # With no upper margin every class of the image is in the band.
     reach = max(psi_max if psi_max is not None else y_max - y_min, psi_min)
@@ -260,95 +324,152 @@ def _plan_chunks(
     g_key, counts = torch.unique_consecutive(key, return_counts=True)  # (G,)
     g_end = torch.cumsum(counts, 0)
     g_start = g_end - counts
-    col0 = torch.searchsorted(key, g_key - reach, right=False)
-    col1 = torch.searchsorted(key, g_key + reach, right=True)
+    band0 = torch.searchsorted(key, g_key - reach, right=False)
+    band1 = torch.searchsorted(key, g_key + reach, right=True)
     pos0 = torch.searchsorted(key, g_key - (psi_min - 1), right=False)
     pos1 = torch.searchsorted(key, g_key + (psi_min - 1), right=True)
-    bounds = torch.stack([g_start, g_end, col0, col1, pos0, pos1], 1).tolist()  # one sync
-    chunks = []
-    for r0, r1, c0, c1, p0, p1 in bounds:
+    bounds = torch.stack([g_start, g_end, band0, band1, pos0, pos1], 1).tolist()  # one sync
+
+    neg_spans, pos_spans = [], []
+    for r0, r1, b0, b1, p0, p1 in bounds:
+        neg_spans.append((r0, r1, p1, b1))
         has_positive = p1 - p0 >= 2  # someone besides the query itself
-        has_negative = (p0 - c0) + (c1 - p1) >= 1
-        if not (has_positive and has_negative):
-            continue
-        step = max(1, max_elems // (c1 - c0))
-        for s in range(r0, r1, step):
-            chunks.append(_Chunk(s, min(s + step, r1), c0, c1, p0, p1))
-    return chunks
+        has_negative = (p0 - b0) + (b1 - p1) >= 1
+        if has_positive and has_negative:
+            pos_spans.append((r0, r1, p0, p1))
+    pos0_s, pos1_s, band1_s = (t.repeat_interleave(counts) for t in (pos0, pos1, band1))
+    opts = {"max_elems": max_elems, "min_elems": MERGE_BELOW_ELEMS}
+    return _Plan(
+        neg=_merge_spans(neg_spans, **opts, min_fill=MERGE_MIN_FILL),
+        pos=_merge_spans(pos_spans, **opts, min_fill=MERGE_MIN_FILL),
+        pos0=pos0_s,
+        pos1=pos1_s,
+        band1=band1_s,
+        n_pos=(pos1_s - pos0_s - 1).clamp(min=1),  # (M,)
+    )
 
 
-def _chunk_logits(f: Tensor, c: _Chunk, inv_tau: float) -> Tensor:
-    """``s(q, k) / tau`` for the chunk's queries against its band: (R, W)."""
-    return (f[c.row0 : c.row1] * inv_tau) @ f[c.col0 : c.col1].T  # (R, C) @ (C, W)
+def _row_mask(b: _Block, lo: Tensor, hi: Tensor) -> Tensor:
+    """(R, K) bool: column ``c`` of row ``r`` is in ``[lo[r], hi[r])``."""
+    cols = torch.arange(b.c0, b.c1, device=lo.device)  # (K,)
+    return (cols >= lo[b.r0 : b.r1, None]) & (cols < hi[b.r0 : b.r1, None])
 
 
-def _neg_logsumexp(a: Tensor, c: _Chunk) -> Tensor:
-    """``log sum_{k in N(q)} exp(a_qk)`` per row of ``a`` (R, W), max-shifted (stable)."""
-    left, right = a[:, : c.pos0 - c.col0], a[:, c.pos1 - c.col0 :]
-    parts = [p for p in (left, right) if p.shape[1]]
-    m = torch.stack([p.amax(1) for p in parts]).amax(0)  # (R,)
-    total = torch.stack([(p - m[:, None]).exp_().sum(1) for p in parts]).sum(0)  # (R,) >= 1
-    return m + torch.log(total)
-
-
-def _self_columns(c: _Chunk, device: torch.device) -> tuple[Tensor, Tensor]:
-    """(row, column) of each query itself inside the chunk's positive block."""
-    rows = torch.arange(c.row1 - c.row0, device=device)
-    return rows, rows + (c.row0 - c.pos0)
+def _self_entries(block: Tensor, b: _Block) -> Tensor:
+    """View of each query's entry with itself in its (R, P) positive block."""
+    return block.diagonal(offset=b.r0 - b.c0)  # row i is sample r0 + i, column j is c0 + j
 
 
 class _BandContrast(torch.autograd.Function):
-    """Per-query contrastive losses ``l_q`` (eq. 4-5) over the class band, chunk by chunk.
+    """Per-query contrastive losses ``l_q`` (eq. 4-5), block by block over the class band.
 
-    Forward and backward both recompute each chunk's (R, W) similarities, so memory is
-    O(chunk), not O(queries x band), whatever the batch size (the autograd graph of a plain
-    implementation would keep every chunk's logits alive until backward). With
-    ``a = s / tau``, ``L_q = logsumexp_{N(q)} a`` and ``|P|`` the positives of ``q``::
+    With unit features ``a = s / tau`` lies in ``[-1/tau, 1/tau]``, so ``1/tau`` (the logit of
+    every query with itself) is the row maximum of the log-sum-exp: ``e_qk = exp(a_qk - 1/tau)``
+    never overflows and, as long as ``exp(-2/tau)`` is a normal float, never underflows
+    (``_work_dtype``). The shift is the same for every row, so ``e`` is symmetric and each
+    negative block serves both its rows and its columns::
 
+        S_q = sum_{k in N(q)} e_qk,   L_q = logsumexp_{N(q)} a_q = 1/tau + log S_q
         l_q = 1/|P| sum_{k+ in P(q)} -log(e^{a_qk+} / (e^{a_qk+} + e^{L_q}))
             = 1/|P| sum_{k+ in P(q)} softplus(L_q - a_qk+)
         dl_q/da_qk+ = -sigmoid(L_q - a_qk+) / |P|
-        dl_q/da_qk- = (sum_{k+} sigmoid(L_q - a_qk+)) / |P| * softmax_{N(q)}(a_q)_k-
+        dl_q/dL_q   = sum_{k+} sigmoid(L_q - a_qk+) / |P|,   dL_q/da_qk- = e_qk- / S_q
+
+    Backward reuses the forward's negative blocks up to ``SAVED_BLOCK_BYTES`` and recomputes
+    the rest, so memory stays bounded at any batch size (a plain autograd graph would keep
+    every block alive until backward).
     """
 
     @staticmethod
-    def forward(ctx: FunctionCtx, f: Tensor, chunks: list[_Chunk], inv_tau: float) -> Tensor:
+    def forward(ctx: FunctionCtx, f: Tensor, plan: _Plan, inv_tau: float) -> Tensor:
         # f: (M, C) L2-normalised sample features.
+        fq, fk = _shifted_pair(f, inv_tau)
+        S = f.new_zeros(f.shape[0])  # (M,) sum over N(q) of e_qk
+        kept: list[Tensor] = []  # the first blocks, for backward
+        budget = SAVED_BLOCK_BYTES // f.element_size()
+        for b in plan.neg:
+            e = _neg_block(fq, fk, plan, b)  # (R, K)
+            S[b.r0 : b.r1] += e.sum(1)
+            S[b.c0 : b.c1] += e.sum(0)
+            if budget >= e.numel():
+                kept.append(e)
+                budget -= e.numel()
+        L = torch.log(S) + inv_tau  # (M,), -inf only for queries without negatives
         loss = f.new_zeros(f.shape[0])  # (M,) 0 where a query is not counted
-        lse = f.new_zeros(f.shape[0])  # (M,) L_q, kept for backward
-        for c in chunks:
-            a = _chunk_logits(f, c, inv_tau)  # (R, W)
-            L = _neg_logsumexp(a, c)  # (R,)
-            pos = F.softplus(L[:, None] - a[:, c.pos0 - c.col0 : c.pos1 - c.col0])  # (R, P+1)
-            pos[_self_columns(c, f.device)] = 0.0  # k != q in P(q)
-            loss[c.row0 : c.row1] = pos.sum(1) / (c.pos1 - c.pos0 - 1)
-            lse[c.row0 : c.row1] = L
-        ctx.save_for_backward(f, lse)
-        ctx.chunks, ctx.inv_tau = chunks, inv_tau  # type: ignore[attr-defined]
+        for b in plan.pos:
+            a = fq[b.r0 : b.r1, :-1] @ f[b.c0 : b.c1].T  # (R, P) = s / tau
+            terms = F.softplus(L[b.r0 : b.r1, None] - a)
+            if b.masked:
+                terms.mul_(_row_mask(b, plan.pos0, plan.pos1))
+            _self_entries(terms, b).zero_()  # k != q in P(q)
+            loss[b.r0 : b.r1] = terms.sum(1) / plan.n_pos[b.r0 : b.r1]
+        ctx.save_for_backward(f, S, L, *kept)
+        ctx.plan, ctx.inv_tau = plan, inv_tau  # type: ignore[attr-defined]
         return loss
 
     @staticmethod
     @once_differentiable
     def backward(ctx: Any, grad_loss: Tensor) -> tuple[Tensor, None, None]:
-        f, lse = ctx.saved_tensors
+        f, S, L, *kept = ctx.saved_tensors
+        plan: _Plan = ctx.plan
         inv_tau: float = ctx.inv_tau
+        fq, fk = _shifted_pair(f, inv_tau)
         grad_f = torch.zeros_like(f)  # (M, C)
-        for c in ctx.chunks:
-            rows, cols = slice(c.row0, c.row1), slice(c.col0, c.col1)
-            p0, p1 = c.pos0 - c.col0, c.pos1 - c.col0
-            L = lse[rows, None]  # (R, 1)
-            g = grad_loss[rows, None] / (c.pos1 - c.pos0 - 1)  # (R, 1) dloss/dl_q / |P|
-            da = _chunk_logits(f, c, inv_tau)  # (R, W) logits, overwritten with dloss/da
-            sig = torch.sigmoid(L - da[:, p0:p1])  # (R, P+1)
-            sig[_self_columns(c, f.device)] = 0.0
-            g_neg = g * sig.sum(1, keepdim=True)  # (R, 1)
-            for part in (da[:, :p0], da[:, p1:]):
-                part.sub_(L).exp_().mul_(g_neg)  # softmax over N(q), scaled
-            da[:, p0:p1] = -g * sig
-            da.mul_(inv_tau)  # d/ds = d/da / tau
-            grad_f[rows] += da @ f[cols]  # (R, W) @ (W, C)
-            grad_f[cols] += da.T @ f[rows]  # (W, R) @ (R, C)
+        coef = f.new_zeros(f.shape[0])  # (M,) dloss/dL_q / S_q / tau: the negatives' weight
+        for b in plan.pos:
+            rows, cols = slice(b.r0, b.r1), slice(b.c0, b.c1)
+            g = grad_loss[rows] / plan.n_pos[rows]  # (R,) dloss/dl_q / |P|
+            sig = torch.sigmoid(L[rows, None] - fq[rows, :-1] @ f[cols].T)  # (R, P)
+            if b.masked:
+                sig.mul_(_row_mask(b, plan.pos0, plan.pos1))
+            _self_entries(sig, b).zero_()
+            coef[rows] = g * sig.sum(1) / S[rows] * inv_tau  # counted rows have S > 0
+            ds = sig.mul_(-inv_tau * g[:, None])  # (R, P) dloss/ds on the positives
+            grad_f[rows] += ds @ f[cols]
+            grad_f[cols] += ds.T @ f[rows]
+        for i, b in enumerate(plan.neg):
+            rows, cols = slice(b.r0, b.r1), slice(b.c0, b.c1)
+            # s_qk = s_kq enters both L_q and L_k.
+            weight = coef[rows, None] + coef[None, cols]  # (R, K)
+            if i < len(kept):
+                ds = kept[i] * weight
+            else:
+                ds = _neg_block(fq, fk, plan, b).mul_(weight)  # recomputed
+            grad_f[rows] += ds @ f[cols]
+            grad_f[cols] += ds.T @ f[rows]
         return grad_f, None, None
+
+
+def _shifted_pair(f: Tensor, inv_tau: float) -> tuple[Tensor, Tensor]:
+    """(M, C+1) query and key features with ``[f_q/tau, -1/tau] . [f_k, 1] = a_qk - 1/tau``:
+    the log-sum-exp shift folded into the matmul."""
+    ones = f.new_ones(f.shape[0], 1)
+    return torch.cat([f * inv_tau, -inv_tau * ones], 1), torch.cat([f, ones], 1)
+
+
+def _neg_block(fq: Tensor, fk: Tensor, plan: _Plan, b: _Block) -> Tensor:
+    """(R, K) ``e_qk = exp(a_qk - 1/tau)`` of a negative block, 0 outside each row's range."""
+    e = (fq[b.r0 : b.r1] @ fk[b.c0 : b.c1].T).exp_()
+    if b.masked:
+        e.mul_(_row_mask(b, plan.pos1, plan.band1))
+    return e
+
+
+def _work_dtype(dtype: torch.dtype, temperature: float) -> torch.dtype:
+    """The dtype the contrastive loss computes in: float32 or better, float64 for tiny tau.
+
+    The shifted exponentials reach ``exp(-2/tau)``; that must stay a normal number (float32:
+    ``2/tau < 87``, float64: ``< 708``), or negatives would silently round to zero.
+    """
+    dtype = torch.promote_types(dtype, torch.float32)
+    if 2.0 / temperature < 80.0:
+        return dtype
+    if 2.0 / temperature < 700.0:
+        return torch.float64
+    raise ValueError(
+        f"temperature {temperature} is too small: exp(-2/temperature) underflows even in "
+        "float64; use temperature >= 0.003"
+    )
 
 
 def contrastive_loss(
@@ -417,22 +538,23 @@ def contrastive_loss(
 
     classes, eligible = _pseudo_classes(pseudo_depth, gt, bin_width=bin_width)  # (B, HW)
     samples = _sample_per_class(classes, eligible, n=n, generator=generator)
-    chunks = _plan_chunks(samples, psi_min=psi_min, psi_max=psi_max, max_elems=CHUNK_ELEMS)
-    if not chunks:
+    dtype = _work_dtype(features.dtype, temperature)
+    plan = _plan_blocks(samples, psi_min=psi_min, psi_max=psi_max, max_elems=CHUNK_ELEMS)
+    if not plan.pos:
         return _zero_with_graph(features)
 
     pix = samples.flat % (H * W)
     f = features[samples.batch, :, pix // W, pix % W]  # (M, C), gathers only the samples
-    f = F.normalize(f.to(torch.promote_types(f.dtype, torch.float32)), dim=1)
-    per_query: Tensor = _BandContrast.apply(f, chunks, 1.0 / temperature)
+    f = F.normalize(f.to(dtype), dim=1)
+    per_query: Tensor = _BandContrast.apply(f, plan, 1.0 / temperature)
 
     counted = torch.zeros(f.shape[0], dtype=torch.bool, device=f.device)
-    for c in chunks:
-        counted[c.row0 : c.row1] = True
+    for b in plan.pos:
+        counted[b.r0 : b.r1] = True
     n_img = torch.zeros(B, device=f.device).index_add_(0, samples.batch, counted.float())  # (B,)
     sum_img = per_query.new_zeros(B).index_add(0, samples.batch, per_query)  # (B,)
     has = n_img > 0
-    return (sum_img[has] / n_img[has]).mean()
+    return (sum_img[has] / n_img[has]).mean().to(torch.promote_types(features.dtype, torch.float32))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -15,7 +15,9 @@ from torch import Tensor
 
 from cops import losses
 from cops.losses import (
+    _plan_blocks,
     _pseudo_classes,
+    _row_mask,
     _sample_per_class,
     _sample_si_pixels,
     base_loss,
@@ -218,6 +220,67 @@ def test_contrastive_gradient_matches_autograd_reference(
     assert feats.grad is not None and ref_feats.grad is not None
     assert feats.grad.abs().sum() > 0
     torch.testing.assert_close(feats.grad, ref_feats.grad, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize(("psi_min", "psi_max"), [(1, 3), (2, 4), (1, None)])
+@pytest.mark.parametrize(("max_elems", "merge_below"), [(1 << 22, 1 << 16), (40, 0), (1, 0)])
+def test_blocks_cover_every_pair_exactly_once(
+    monkeypatch: pytest.MonkeyPatch,
+    psi_min: int,
+    psi_max: int | None,
+    max_elems: int,
+    merge_below: int,
+) -> None:
+    # Merged (masked) blocks, single-class blocks and row-split blocks must all cover each
+    # unordered negative pair once and each counted query's positive region once.
+    monkeypatch.setattr(losses, "MERGE_BELOW_ELEMS", merge_below)
+    s = _scene(31, B=3, H=8, W=10)
+    classes, eligible = _pseudo_classes(s["pseudo"], s["gt"], bin_width=0.5)
+    smp = _sample_per_class(classes, eligible, n=4, generator=_gen(0))
+    plan = _plan_blocks(smp, psi_min=psi_min, psi_max=psi_max, max_elems=max_elems)
+    M = smp.flat.numel()
+    dist = (smp.cls[:, None] - smp.cls[None, :]).abs()
+    same = smp.batch[:, None] == smp.batch[None, :]
+    neg = same & (dist >= psi_min) & (dist <= (psi_max if psi_max is not None else 10**9))
+    pos = same & (dist < psi_min)  # the query itself included
+    counted = (pos.sum(1) >= 2) & neg.any(1)
+
+    def coverage(blocks: list[losses._Block], lo: Tensor, hi: Tensor) -> Tensor:
+        cover = torch.zeros(M, M, dtype=torch.long)
+        for b in blocks:
+            assert (b.r1 - b.r0) * (b.c1 - b.c0) <= max(max_elems, b.c1 - b.c0)
+            m = _row_mask(b, lo, hi) if b.masked else torch.ones(b.r1 - b.r0, b.c1 - b.c0)
+            cover[b.r0 : b.r1, b.c0 : b.c1] += m.long()
+        return cover
+
+    cover_neg = coverage(plan.neg, plan.pos1, plan.band1)
+    assert torch.equal(cover_neg + cover_neg.T, neg.long())
+    cover_pos = coverage(plan.pos, plan.pos0, plan.pos1)
+    assert torch.equal(cover_pos, (pos & counted[:, None]).long())
+    blocks = plan.neg + plan.pos
+    if merge_below > 0:
+        assert any(b.masked for b in blocks)  # small classes share blocks
+    if max_elems == 1:
+        assert not any(b.masked for b in blocks)  # one row per block
+
+
+def test_contrastive_tiny_temperature_stays_exact() -> None:
+    # Negatives and the positive both opposite to the query: with tau = 0.015 the shifted
+    # exponentials exp(-2/tau) underflow in float32, so the loss is computed in float64.
+    v = torch.randn(8, generator=_gen(0))
+    feats = torch.zeros(1, 8, 1, 6)
+    feats[0, :, 0, 0] = v  # class 0 query
+    feats[0, :, 0, 1] = -v  # its positive
+    feats[0, :, 0, 2:] = -v[:, None] + 0.01 * torch.randn(8, 4, generator=_gen(1))
+    pseudo = torch.tensor([0.2, 0.3, 0.7, 0.8, 0.9, 0.6]).view(1, 1, 1, 6)
+    gt = torch.zeros_like(pseudo)
+    got = contrastive_loss(feats, pseudo, gt, n=None, temperature=0.015)
+    assert got.dtype == torch.float32
+    want = ref_contrastive(feats, pseudo, gt, temperature=0.015)
+    assert want > 1.0
+    assert got.item() == pytest.approx(want, rel=1e-5)
+    with pytest.raises(ValueError, match="temperature"):
+        contrastive_loss(feats, pseudo, gt, temperature=0.001)
 
 
 # ---------------------------------------------------------------------------------------------
