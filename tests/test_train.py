@@ -21,6 +21,7 @@ def _tiny_cfg(tmp: Path, *extra: str, frames: int = 40) -> object:
             f"data.synthesize.frames={frames}",
             "data.synthesize.size=[32, 80]",
             "trainer.max_epochs=2",
+            "loss.contrastive.n=8",  # keep the smoke test cheap; the loss has its own tests
             *extra,
         ],
     )
@@ -86,12 +87,11 @@ def test_overfit_one_batch_with_the_full_cops_loss() -> None:
 
 
 def test_non_finite_loss_names_the_term_and_step() -> None:
-    module = CopsModule(
-        resolve_config("paper", overrides=["network.size=tiny", "loss.contrastive.enabled=false"])
-    )
+    module = CopsModule(resolve_config("paper", overrides=["network.size=tiny"]))
     batch = _with_pseudo(_batch(b=2, h=32, w=64))
-    batch["pseudo"] = torch.full_like(batch["gt"], float("nan"))  # type: ignore[arg-type]
-    with pytest.raises(NonFiniteLossError, match=r"train/loss_si became nan at step 0"):
+    with torch.no_grad():  # a diverged weight: every term downstream of it becomes NaN
+        next(module.network.parameters()).fill_(float("nan"))
+    with pytest.raises(NonFiniteLossError, match=r"train/loss_base became nan at step 0"):
         module.training_step(batch, 0)
 
 
