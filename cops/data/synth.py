@@ -410,6 +410,10 @@ def _ensure(root: Path, spec: SynthSpec) -> bool:
     root = Path(root)
     want = _spec_record(spec.preset, spec.frames, spec.size, spec.seed)
     with _locked(root.parent / f".{root.name}.lock"):
+        # Whoever writes through this function holds the lock, so a partial folder seen
+        # now was left by a writer that died (killed mid-write): remove it.
+        for stale in root.parent.glob(f".{root.name}.partial-*"):
+            shutil.rmtree(stale, ignore_errors=True)
         if root.exists():
             marker = root / MARKER
             if marker.is_file():

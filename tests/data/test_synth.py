@@ -250,6 +250,13 @@ def test_ensure_synthetic_is_idempotent_and_process_safe(tmp_path: Path) -> None
         ensure_synthetic(root, _SPEC.model_copy(update={"frames": 12}))
 
 
+def test_ensure_synthetic_clears_what_a_killed_writer_left(tmp_path: Path) -> None:
+    stale = tmp_path / ".synthetic.partial-999-dead"
+    (stale / "sync_data").mkdir(parents=True)
+    ensure_synthetic(tmp_path / "synthetic", _SPEC)
+    assert not stale.exists() and (tmp_path / "synthetic" / MARKER).is_file()
+
+
 def test_ensure_synthetic_refuses_a_foreign_folder(tmp_path: Path) -> None:
     (tmp_path / "data").mkdir()
     (tmp_path / "data" / "mine.txt").write_text("not a dataset")
