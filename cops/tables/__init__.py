@@ -10,10 +10,9 @@ sweep's cells and runs out as a ``Table``, which renders to Markdown, LaTeX, CSV
 """
 
 from cops.tables.build import Block, Entry, Row, RunCounts, Table, build_table, metric_key
-from cops.tables.spec import METRIC_DIRECTIONS, TableSpec, load_table_spec, metric_direction
+from cops.tables.spec import TableSpec, load_table_spec, metric_direction
 
 __all__ = [
-    "METRIC_DIRECTIONS",
     "Block",
     "Entry",
     "Row",

@@ -42,15 +42,6 @@ def table_spec(sweep: Sweep) -> TableSpec:
     return load_table_spec(sweep.spec.table, source=f"{sweep.source}: table")
 
 
-def _sqlite_file(url: str) -> Path | None:
-    if not url.startswith("sqlite:"):
-        return None
-    from sqlalchemy.engine import make_url
-
-    database = make_url(url).database
-    return None if not database or database == ":memory:" else Path(database)
-
-
 def read_sweep_runs(sweep: Sweep, *, source: str = "mlflow") -> pd.DataFrame:
     """The sweep's results frame from its MLflow store (default) or its Optuna storage.
 
@@ -59,10 +50,6 @@ def read_sweep_runs(sweep: Sweep, *, source: str = "mlflow") -> pd.DataFrame:
     if source not in SOURCES:
         raise ConfigError(f"--source: unknown source {source!r}; expected one of {list(SOURCES)}")
     url = sweep.tracking_uri if source == "mlflow" else sweep.storage_url
-    path = _sqlite_file(url)
-    if path is not None and not path.is_file():
-        option = "--tracking-uri" if source == "mlflow" else "--storage"
-        raise ConfigError(f"{option}: no store at {path}; run the sweep first")
     cells = sweep.cells()
     if source == "mlflow":
         return read_mlflow_runs(url, sweep.name, cells=cells)

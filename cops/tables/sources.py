@@ -4,9 +4,15 @@ Both readers give the same frame for the same sweep: one row per trial run, the
 ``schema.COLUMNS``, one column per config key that varies over ``cells`` (values from the
 cells' resolved configs), and one column per metric key (``test/night/rmse``), sorted.
 
-* ``read_mlflow_runs``: the study's experiment, trial runs found with ``search_runs`` filtered
-  on ``tags.cops.study`` and ``tags.cops.role``, page by page (``max_results`` +
-  ``page_token``): one query per page, never one per run.
+* ``read_mlflow_runs``: the trial runs of the study's experiment, filtered on
+  ``tags.cops.study`` and ``tags.cops.role``, never one request per run. Two ways, same frame
+  (parity-tested): through the public API, ``search_runs`` page by page (``max_results`` +
+  ``page_token``), for tracking servers; and, for a database store (``sqlite:``,
+  ``postgresql:``, ``mysql:``), two set-based queries on MLflow's ``runs``, ``tags`` and
+  ``latest_metrics`` tables that fetch only the ``cops.*`` tags and the metrics. The second
+  exists because ``search_runs`` materialises every param of every run as an ORM object
+  (about 3 s of CPU for 1,000 runs of 50 params; ``BENCHMARKS.md``); it falls back to the
+  first, with a warning, if a query fails on a schema it does not know.
 * ``read_optuna_runs``: the trials' user attrs (``cell``, ``label``, ``seed``, ``config_hash``,
   ``run_id``, ``error``, ``metrics``), written by the sweep's workers: no tracking server needed.
 """
@@ -14,8 +20,10 @@ cells' resolved configs), and one column per metric key (``test/night/rmse``), s
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
-from typing import TYPE_CHECKING, Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
 
 from cops.config import ConfigError
 from cops.sweep import schema
@@ -26,6 +34,8 @@ if TYPE_CHECKING:
     import pandas as pd
 
 __all__ = ["SOURCES", "read_mlflow_runs", "read_optuna_runs", "varying_keys"]
+
+_DATABASE_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql")
 
 SOURCES: tuple[str, ...] = ("mlflow", "optuna")
 
@@ -90,18 +100,53 @@ def _frame(rows: Iterable[dict[str, Any]], cells: Sequence[CellRef]) -> pd.DataF
     return frame
 
 
+def _sqlite_file(url: str) -> Path | None:
+    if not url.startswith("sqlite:"):
+        return None
+    from sqlalchemy.engine import make_url
+
+    database = make_url(url).database
+    return None if not database or database == ":memory:" else Path(database)
+
+
+def _require_store(url: str, *, option: str, what: str) -> None:
+    """Reading never creates a store: a SQLite file that does not exist is an error."""
+    path = _sqlite_file(url)
+    if path is not None and not path.is_file():
+        raise ConfigError(f"{option}: no {what} at {path}; run the sweep first")
+
+
 def read_mlflow_runs(
     tracking_uri: str,
     study: str,
     *,
     cells: Sequence[CellRef] = (),
     page_size: int = PAGE_SIZE,
+    method: Literal["auto", "api", "sql"] = "auto",
 ) -> pd.DataFrame:
     """The trial runs of ``study`` (``<spec>@<profile>``) in the MLflow store at ``tracking_uri``.
 
     The study's experiment is the one named ``study`` (``cops.sweep.tracking``); a store
-    without it gives an empty frame. Each run's metrics are their last logged values.
+    without it gives an empty frame. Metrics are each run's last logged values.
+
+    Args:
+        method: ``api`` = ``search_runs`` pages of ``page_size``; ``sql`` = the database's
+            tables directly; ``auto`` = ``sql`` for a database URI, else ``api``.
+
+    Raises:
+        ConfigError: a SQLite store that does not exist, or one that cannot be read.
     """
+    _require_store(tracking_uri, option="tracking-uri", what="MLflow store")
+    scheme = tracking_uri.split(":", 1)[0].split("+", 1)[0]
+    rows: list[dict[str, Any]] | None = None
+    if method == "sql" or (method == "auto" and scheme in _DATABASE_SCHEMES):
+        rows = _mlflow_sql_rows(tracking_uri, study, strict=method == "sql")
+    if rows is None:
+        rows = _mlflow_api_rows(tracking_uri, study, page_size=page_size)
+    return _frame(rows, cells)
+
+
+def _mlflow_api_rows(tracking_uri: str, study: str, *, page_size: int) -> list[dict[str, Any]]:
     from mlflow.entities import ViewType
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
@@ -112,29 +157,99 @@ def read_mlflow_runs(
     except MlflowException as exc:
         raise ConfigError(f"tracking-uri: cannot read {tracking_uri!r} ({exc.message})") from None
     rows: list[dict[str, Any]] = []
-    if experiment is not None:
-        quoted = study.replace("'", "\\'")
-        query = f"tags.`{schema.TAG_STUDY}` = '{quoted}' and tags.`{schema.TAG_ROLE}` = 'trial'"
-        token: str | None = None
-        while True:
-            page = client.search_runs(
-                [experiment.experiment_id],
-                filter_string=query,
-                run_view_type=ViewType.ACTIVE_ONLY,
-                max_results=page_size,
-                page_token=token,
+    if experiment is None or experiment.lifecycle_stage != "active":
+        return rows
+    quoted = study.replace("'", "\\'")
+    query = f"tags.`{schema.TAG_STUDY}` = '{quoted}' and tags.`{schema.TAG_ROLE}` = 'trial'"
+    token: str | None = None
+    while True:
+        page = client.search_runs(
+            [experiment.experiment_id],
+            filter_string=query,
+            run_view_type=ViewType.ACTIVE_ONLY,
+            max_results=page_size,
+            page_token=token,
+        )
+        for run in page:
+            rows.append(
+                _mlflow_row(run.info.run_id, run.info.status, run.data.tags, run.data.metrics)
             )
-            for run in page:
-                rows.append(_mlflow_row(run))
-            token = page.token
-            if not token:
-                break
-    return _frame(rows, cells)
+        token = page.token
+        if not token:
+            break
+    return rows
 
 
-def _mlflow_row(run: Any) -> dict[str, Any]:
-    tags: Mapping[str, str] = run.data.tags
-    status = run.info.status
+# The runs of one study's trials: both queries select through it (bound :experiment, :study).
+_TRIAL_RUNS = """
+    SELECT r.run_uuid FROM runs r
+    JOIN tags s ON s.run_uuid = r.run_uuid AND s.key = 'cops.study' AND s.value = :study
+    JOIN tags o ON o.run_uuid = r.run_uuid AND o.key = 'cops.role' AND o.value = 'trial'
+    WHERE r.experiment_id = :experiment AND r.lifecycle_stage = 'active'
+"""
+
+
+def _mlflow_sql_rows(tracking_uri: str, study: str, *, strict: bool) -> list[dict[str, Any]] | None:
+    """The rows from MLflow's tables in two queries; None (after a warning) if they fail."""
+    import sqlalchemy as sa
+
+    engine = sa.create_engine(tracking_uri)
+    try:
+        with engine.connect() as con:
+            experiment = con.execute(
+                sa.text(
+                    "SELECT experiment_id FROM experiments "
+                    "WHERE name = :name AND lifecycle_stage = 'active'"
+                ),
+                {"name": study},
+            ).scalar()
+            if experiment is None:
+                return []
+            bind = {"experiment": experiment, "study": study}
+            runs = con.execute(
+                sa.text(
+                    f"SELECT r.run_uuid, r.status, t.key, t.value FROM runs r "
+                    f"LEFT JOIN tags t ON t.run_uuid = r.run_uuid AND t.key LIKE 'cops.%' "
+                    f"WHERE r.run_uuid IN ({_TRIAL_RUNS})"
+                ),
+                bind,
+            ).all()
+            metrics = con.execute(
+                sa.text(
+                    f"SELECT m.run_uuid, m.key, m.value, m.is_nan FROM latest_metrics m "
+                    f"WHERE m.run_uuid IN ({_TRIAL_RUNS})"
+                ),
+                bind,
+            ).all()
+    except sa.exc.SQLAlchemyError as exc:
+        first = str(exc).splitlines()[0]
+        if strict or not sa.inspect(engine).has_table("experiments"):
+            # Not an MLflow store at all: say so, rather than let MLflow initialise one in it.
+            raise ConfigError(f"tracking-uri: cannot read MLflow's tables ({first})") from None
+        warnings.warn(
+            f"reading MLflow's tables failed ({type(exc).__name__}); falling back to search_runs",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return None
+    finally:
+        engine.dispose()
+    status: dict[str, str] = {}
+    tags: dict[str, dict[str, str]] = {}
+    for run_id, run_status, key, value in runs:
+        status[run_id] = run_status
+        run_tags = tags.setdefault(run_id, {})
+        if key is not None:
+            run_tags[key] = value
+    values: dict[str, dict[str, float]] = {run_id: {} for run_id in status}
+    for run_id, key, value, is_nan in metrics:
+        values.setdefault(run_id, {})[key] = math.nan if is_nan else float(value)
+    return [_mlflow_row(r, status[r], tags[r], values[r]) for r in status]
+
+
+def _mlflow_row(
+    run_id: str, status: str, tags: Mapping[str, str], metrics: Mapping[str, float]
+) -> dict[str, Any]:
     state = tags.get(schema.TAG_STATE) or _STATUS_STATE.get(status, "FAIL")
     if state == "RUNNING" and status in ("FAILED", "KILLED"):
         state = "FAIL"  # the run ended, its tag was never updated
@@ -146,10 +261,10 @@ def _mlflow_row(run: Any) -> dict[str, Any]:
         schema.COL_CELL: tags.get(schema.TAG_CELL),
         schema.COL_SEED: _int(tags.get(schema.TAG_SEED)),
         schema.COL_CONFIG_HASH: tags.get(schema.TAG_CONFIG_HASH),
-        schema.COL_RUN_ID: run.info.run_id,
+        schema.COL_RUN_ID: run_id,
         schema.COL_ERROR: tags.get("cops.error"),
     }
-    row.update(run.data.metrics)
+    row.update(metrics)
     return row
 
 
@@ -166,6 +281,8 @@ def read_optuna_runs(
     """
     import optuna
 
+    if isinstance(storage, str):
+        _require_store(storage, option="storage", what="Optuna storage")
     try:
         loaded = optuna.load_study(study_name=study, storage=storage)
     except KeyError:

@@ -55,7 +55,6 @@ from pydantic import (
 from cops.config import ConfigError
 
 __all__ = [
-    "METRIC_DIRECTIONS",
     "ConditionValue",
     "Conditions",
     "Group",
@@ -75,15 +74,6 @@ __all__ = [
 
 Scalar = str | int | float | bool | None
 
-# The table of metric directions until `cops.metrics` ships its own (STYLE habit 7: one table,
-# used by Optuna and the renderer). Keys are the metric name, without stage or condition.
-METRIC_DIRECTIONS: dict[str, Literal["minimize", "maximize"]] = {
-    "rmse": "minimize",
-    "mae": "minimize",
-    "irmse": "minimize",
-    "imae": "minimize",
-}
-
 _METRIC_TITLES = {"rmse": "RMSE", "mae": "MAE", "irmse": "iRMSE", "imae": "iMAE"}
 
 # Units by metric and dataset (method.md section 7): inverse depth in 1/km on MS2, 1/m on ViViD.
@@ -100,7 +90,13 @@ _CONDITION = re.compile(r"^[a-z][a-z0-9_]*$")
 
 
 def metric_direction(metric: str) -> Literal["minimize", "maximize"] | None:
-    """``"minimize"`` or ``"maximize"`` for a known metric name (``rmse``), else ``None``."""
+    """``"minimize"`` or ``"maximize"`` for a known metric name (``rmse``), else ``None``.
+
+    The one table of directions is ``cops.metrics.METRIC_DIRECTIONS`` (STYLE habit 7), shared
+    with the sweeps' Optuna objectives; imported here on use because it brings in torch.
+    """
+    from cops.metrics import METRIC_DIRECTIONS
+
     return METRIC_DIRECTIONS.get(metric)
 
 
@@ -316,6 +312,8 @@ class MetricColumn(_Frozen):
     @model_validator(mode="after")
     def _known_direction(self) -> MetricColumn:
         if self.direction is None and metric_direction(self.metric) is None:
+            from cops.metrics import METRIC_DIRECTIONS
+
             known = sorted(METRIC_DIRECTIONS)
             raise ValueError(
                 f"metric {self.metric!r} has no known direction; set direction: minimize or "

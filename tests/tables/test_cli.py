@@ -176,9 +176,10 @@ def test_missing_stores_and_specs_without_a_table(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     empty = tmp_path / "empty"
-    for source, option in (("mlflow", "--tracking-uri"), ("optuna", "--storage")):
+    for source, option in (("mlflow", "tracking-uri"), ("optuna", "storage")):
         code, _, err = _cli(["table", SPEC, "--runs-dir", str(empty), "--source", source], capsys)
-        assert code == 2 and err.startswith(f"error: {option}: no store at ")
+        assert code == 2 and err.startswith(f"error: {option}: no ")
+        assert "; run the sweep first" in err
     assert not empty.exists()  # reading created nothing
     search = str(SWEEPS / "search_cops.yaml")
     code, _, err = _cli(["table", search, "--runs-dir", str(empty)], capsys)

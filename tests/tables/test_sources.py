@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import shutil
 from pathlib import Path
 from typing import Any
@@ -38,6 +39,7 @@ def _trials(cells: list[CellRef], paper: pd.DataFrame) -> list[dict[str, Any]]:
     out[4]["metrics"] = {}
     out.append({**out[4], "state": "COMPLETE", "metrics": dict(out[3]["metrics"])})
     out[8] = {**out[8], "state": "RUNNING", "metrics": {}}  # cell 2, seed 2: still running
+    out[9]["metrics"]["val/mae"] = math.nan  # MLflow stores it as is_nan
     return out
 
 
@@ -153,11 +155,20 @@ def test_both_sources_give_the_same_table(stores: tuple[str, str, list[CellRef]]
     ]
 
 
-def test_pagination_reads_every_run(stores: tuple[str, str, list[CellRef]]) -> None:
+def test_search_runs_pages_and_the_sql_path_agree(stores: tuple[str, str, list[CellRef]]) -> None:
     mlflow_uri, _, cells = stores
-    whole = read_mlflow_runs(mlflow_uri, STUDY, cells=cells)
-    paged = read_mlflow_runs(mlflow_uri, STUDY, cells=cells, page_size=4)
-    pd.testing.assert_frame_equal(whole, paged)
+    sql = read_mlflow_runs(mlflow_uri, STUDY, cells=cells, method="sql")
+    assert "val/mae" in sql and math.isnan(sql["val/mae"].iloc[9])  # logged as NaN by one run
+    for page_size in (1000, 4):
+        api = read_mlflow_runs(mlflow_uri, STUDY, cells=cells, method="api", page_size=page_size)
+        pd.testing.assert_frame_equal(api, sql)
+    pd.testing.assert_frame_equal(read_mlflow_runs(mlflow_uri, STUDY, cells=cells), sql)
+
+
+def test_a_database_that_is_not_an_mlflow_store(stores: tuple[str, str, list[CellRef]]) -> None:
+    _, optuna_url, _ = stores
+    with pytest.raises(ConfigError, match=r"tracking-uri: cannot read MLflow's tables"):
+        read_mlflow_runs(optuna_url, STUDY)
 
 
 def test_runs_of_cells_not_in_the_spec_are_stale(stores: tuple[str, str, list[CellRef]]) -> None:
