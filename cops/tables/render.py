@@ -3,7 +3,8 @@
 Formatting rules shared by every format:
 
 * one seed: the value in the paper's style (``2.411``); several seeds: ``mean ± std (n=k)``
-  where k counts the complete seeds; a missing entry prints ``—``;
+  where k counts the complete seeds; an entry without a result prints ``—``, and one whose
+  row has no cell in that group (a network the dataset does not run) prints nothing;
 * best **bold** and second best underlined (Markdown ``**x**`` / ``<u>x</u>``, LaTeX
   ``\\textbf`` / ``\\underline``) on the mean;
 * ``†`` after an entry whose Welch test against its reference gives p below the spec's level;
@@ -31,6 +32,7 @@ __all__ = ["LATEX_PREAMBLE", "latex_escape", "to_csv", "to_frame", "to_latex", "
 #: What a LaTeX document needs for ``to_latex`` output (the paper's packages and shade).
 LATEX_PREAMBLE = "\n".join(
     [
+        r"\usepackage{graphicx}",
         r"\usepackage{multirow}",
         r"\usepackage[table]{xcolor}",
         r"\usepackage{amssymb}",
@@ -94,7 +96,9 @@ def _delta_sign(delta: float, metric: MetricColumn) -> int:
 
 
 def _entry_markdown(entry: Entry | None, metric: MetricColumn, table: Table) -> str:
-    if entry is None or entry.mean is None:
+    if entry is None:
+        return ""  # the row has no cell in this group (not a missing result)
+    if entry.mean is None:
         return MISSING
     d = metric.decimals
     mean = _num(entry.mean, d)
@@ -113,7 +117,9 @@ def _entry_markdown(entry: Entry | None, metric: MetricColumn, table: Table) -> 
 
 
 def _entry_latex(entry: Entry | None, metric: MetricColumn, table: Table) -> str:
-    if entry is None or entry.mean is None:
+    if entry is None:
+        return ""  # the row has no cell in this group
+    if entry.mean is None:
         return "---"
     d = metric.decimals
     mean = _num(entry.mean, d)

@@ -253,3 +253,30 @@ def test_label_column_by_default_and_explicit_units() -> None:
     md = build_table(spec, CELLS[:1], frame(runs), seeds=[0]).to_markdown()
     assert md.splitlines()[0] == "| Cell   | iRMSE (1/mm) |"
     assert md.splitlines()[2] == "| L_base |        6.797 |"
+
+
+def test_a_row_without_a_cell_in_a_group_is_blank_not_missing() -> None:
+    spec = load_table_spec(
+        {
+            "columns": [{"id": "method", "title": "Method", "key": "network.name"}],
+            "groups": [
+                {"id": "thr", "text": "Thermal", "where": {"data.modality": "thermal"}},
+                {"id": "rgb", "text": "RGB", "where": {"data.modality": "rgb"}},
+            ],
+            "metrics": ["rmse"],
+        }
+    )
+    cells = [
+        cell("nlspn thermal", network__name="nlspn", data__modality="thermal"),
+        cell("nlspn rgb", network__name="nlspn", data__modality="rgb"),
+        cell("lrru thermal", network__name="lrru", data__modality="thermal"),
+    ]
+    runs = [
+        run(c, 0, {"test/all/rmse": v}, trial=i)
+        for i, (c, v) in enumerate(zip(cells, [2.1, 3.2, 2.0], strict=True))
+    ]
+    table = build_table(spec, cells, frame(runs), seeds=[0])
+    # Two values in the thermal column: a best only; one in RGB: nothing to rank.
+    assert _body(table) == [["nlspn", "2.100", "3.200"], ["lrru", "**2.000**", ""]]
+    assert "no result" not in table.to_markdown()
+    assert r"lrru & \textbf{2.000} &  \\" in table.to_latex()

@@ -90,6 +90,11 @@ def test_table_values_are_the_tracked_metrics(runs_dir: Path) -> None:
     from cops.tables.publish import sweep_table
 
     table = sweep_table(sweep)
+    # The sweep service's own results frame (Optuna) lays out to the very same table.
+    from cops.tables import build_table
+
+    theirs = build_table(table.spec, sweep.cells(), results, seeds=sweep.seeds)
+    assert theirs.to_markdown() == table.to_markdown()
     for row in table.rows:
         cell = row.cells[""]
         tracked = results.loc[results["cell"] == cell.cell_id, "test/all/rmse"].item()
