@@ -26,6 +26,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "Published",
+    "check_table",
     "log_on_parent",
     "publish_tables",
     "read_sweep_runs",
@@ -40,6 +41,15 @@ def table_spec(sweep: Sweep) -> TableSpec:
     if sweep.spec.table is None:
         raise ConfigError(f"{sweep.source}: table: the spec has no table: block to render")
     return load_table_spec(sweep.spec.table, source=f"{sweep.source}: table")
+
+
+def check_table(sweep: Sweep) -> Table:
+    """Validate the sweep's ``table:`` block against its cells, reading no runs.
+
+    For ``cops-sweep validate``: a bad field, a cell that matches no column group, two cells on
+    one row, or a baseline that matches no cell raise ``ConfigError`` naming the field.
+    """
+    return build_table(table_spec(sweep), sweep.cells(), None, seeds=sweep.seeds)
 
 
 def read_sweep_runs(sweep: Sweep, *, source: str = "mlflow") -> pd.DataFrame:

@@ -6,11 +6,16 @@ land one-to-one on the rows of the paper's table: every entry finds its paper va
 
 from __future__ import annotations
 
-import pytest
+from pathlib import Path
 
+import pytest
+import yaml
+
+from cops.config import ConfigError
 from cops.sweep.spec import SpecError
 from cops.sweep.study import Sweep
 from cops.tables import build_table, load_table_spec
+from cops.tables.publish import check_table
 from tests.tables._helpers import PAPER_FILES, SWEEPS, paper_csv
 
 
@@ -32,3 +37,17 @@ def test_the_sweeps_cells_are_the_papers_rows(name: str, profile: str) -> None:
     per_csv_row = n_groups if spec.csv_layout == "wide" else 1
     assert len(table.rows) * n_groups // per_csv_row == len(paper_csv(name))
     assert table.counts.expected == len(sweep.cells()) * len(sweep.seeds)
+
+
+def test_check_table_names_a_misfit(tmp_path: Path) -> None:
+    raw = yaml.safe_load((SWEEPS / "ablation_contr.yaml").read_text())
+    assert check_table(Sweep.load(SWEEPS / "ablation_contr.yaml")).counts.expected == 8
+    raw["table"]["columns"] = raw["table"]["columns"][:1]  # n and psi_max no longer shown
+    path = tmp_path / "ablation_contr.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    with pytest.raises(ConfigError, match=r"show the same key columns; add a key column"):
+        check_table(Sweep.load(path))
+    raw["table"]["metrics"] = ["rmse", "nme"]
+    path.write_text(yaml.safe_dump(raw))
+    with pytest.raises(ConfigError, match=r"ablation_contr.yaml: table.metrics.1: metric 'nme'"):
+        check_table(Sweep.load(path))
