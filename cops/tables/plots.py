@@ -123,6 +123,15 @@ def _reference(rows: Sequence[Row], group: str, metric: MetricColumn, where: Any
     return None
 
 
+def _row_name(table: Table, row: Row) -> str:
+    """A bar's tick label: the cell's label without groups (check marks alone say nothing),
+    else the row's key texts (the method)."""
+    if not table.spec.groups:
+        return next(iter(row.cells.values())).label
+    keys = row.keys[:-1] if table.spec.conditions is not None else row.keys
+    return " ".join(k.text for k in keys if k.text)
+
+
 def _plot_bars(table: Table, plot: PlotSpec) -> Figure:
     from matplotlib.figure import Figure
 
@@ -141,10 +150,7 @@ def _plot_bars(table: Table, plot: PlotSpec) -> Figure:
     for k, (block, metric, condition) in enumerate(panels):
         ax: Axes = axes[k]
         rows = [r for r in block.rows if r.condition.value == condition.value]
-        names = [
-            " ".join(k.text for k in (r.keys[:-1] if table.spec.conditions else r.keys) if k.text)
-            for r in rows
-        ]
+        names = [_row_name(table, r) for r in rows]
         step = 0.8 / max(1, len(table.groups))
         for g, group in enumerate(table.groups):
             gid = group.id if group is not None else NO_GROUP
