@@ -37,6 +37,9 @@ profiles:
   synthetic:
     description: the same cells on the synthetic MS2 set with tiny networks, minutes on a CPU
     preset: synthetic
+    # 15 training batches per epoch keep `make demo` (8 cells, 2 workers) under 10 min on 2 cores.
+    overrides:
+      trainer.limit_train_batches: 15
 
 # The table this sweep regenerates (cops.tables.TableSpec; `cops-sweep table`). Key columns,
 # groups and conditions refer to the cells' resolved config; `paper` names the paper's CSV.

@@ -30,7 +30,9 @@ profiles:
   synthetic:
     description: the same grid on the synthetic ViViD set with tiny networks, minutes on a CPU
     preset: synthetic
+    # 15 training batches per epoch keep `make demo` (8 cells, 2 workers) under 10 min on 2 cores.
     overrides:
+      trainer.limit_train_batches: 15
       data.root: cops-runs/data/synthetic-vivid
       data.synthesize.preset: vivid
 

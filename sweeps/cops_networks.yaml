@@ -39,6 +39,9 @@ profiles:
   synthetic:
     description: the same cells on the synthetic MS2 and ViViD sets with tiny networks
     preset: synthetic
+    # 15 training batches per epoch keep `make demo` (8 cells, 2 workers) under 10 min on 2 cores.
+    overrides:
+      trainer.limit_train_batches: 15
     when:
       - match: {data.dataset: vivid}
         overrides:

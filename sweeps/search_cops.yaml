@@ -54,4 +54,7 @@ profiles:
   synthetic:
     description: a small search on the synthetic MS2 set with tiny networks
     preset: synthetic
+    # 15 training batches per epoch keep `make demo` (8 cells, 2 workers) under 10 min on 2 cores.
+    overrides:
+      trainer.limit_train_batches: 15
     n_trials: 8

@@ -1,4 +1,4 @@
-"""``cops-sweep validate | run | worker | status | studies``: the sweep service's commands.
+"""``cops-sweep validate | run | worker | status | studies | demo``: the sweep commands.
 
 Each command is a few lines over ``cops.sweep``; options fall back to environment variables
 (``COPS_STORAGE``, ``MLFLOW_TRACKING_URI``, ``COPS_RUNS_DIR``, ...). A bad spec, storage URL
@@ -229,6 +229,30 @@ def worker(
     )
 
 
+def demo(
+    workers: Annotated[int, typer.Option("--workers", "-w", min=1, help="Local workers.")] = 2,
+    runs_dir: RunsDirOpt = None,
+) -> None:
+    """The main job (`make demo`): the synthetic ablation_contr sweep, then where it stands."""
+    from cops.sweep import run_sweep
+
+    spec = Path("sweeps/ablation_contr.yaml")
+    if not spec.is_file():
+        fail(f"demo: {spec} not found; run it from the repository root")
+    sweep = _sweep(spec, "synthetic", None, None, runs_dir)
+    result = run_sweep(sweep, workers=workers, objective="fit")
+    _print_status(sweep)
+    typer.echo(
+        f"watch: mlflow ui --backend-store-uri {sweep.tracking_uri}  |  "
+        f"optuna-dashboard {sweep.storage_url}"
+    )
+    if not result.ok:
+        for code, log in zip(result.worker_codes, result.logs, strict=False):
+            if code != 0:
+                typer.echo(f"a worker exited with code {code}; see {log}", err=True)
+        raise typer.Exit(1)
+
+
 def status(
     spec: SpecArg,
     profile: ProfileOpt = None,
@@ -297,3 +321,4 @@ def register(app: typer.Typer) -> None:
     app.command("worker")(worker)
     app.command("status")(status)
     app.command("studies")(studies)
+    app.command("demo")(demo)

@@ -177,13 +177,13 @@ def open_storage(
             raise StorageError(f"storage: {path}: no such database", field="storage")
         path.parent.mkdir(parents=True, exist_ok=True)
         _warn_if_network_fs(path)
-    callback = (
-        RetryHeartbeatStaleTrialCallback(max_retry=max_retry)
-        if heartbeat_interval is not None
-        else None
-    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        callback = (
+            RetryHeartbeatStaleTrialCallback(max_retry=max_retry)
+            if heartbeat_interval is not None
+            else None
+        )
         try:
             lock = _file_lock(path) if path is not None else contextlib.nullcontext()
             with lock:  # two processes creating the same fresh SQLite file race on its tables

@@ -35,11 +35,13 @@ class ValidationReport:
     profiles: Sequence[ProfileSummary]
 
     def __str__(self) -> str:
-        parts = [
-            f"{p.profile} ({p.trials} trials"
-            + (f": {p.cells} cells x {p.seeds} seeds)" if self.mode == "grid" else ")")
-            for p in self.profiles
-        ]
+        parts = []
+        for p in self.profiles:
+            if self.mode == "grid":
+                seeds = f"{p.seeds} seed" + ("s" if p.seeds != 1 else "")
+                parts.append(f"{p.profile} ({p.trials} trials: {p.cells} cells x {seeds})")
+            else:
+                parts.append(f"{p.profile} ({p.trials} trials)")
         return f"ok  {self.path}: {self.name} ({self.mode}); profiles: " + ", ".join(parts)
 
 

@@ -415,7 +415,9 @@ def _requeue(study: optuna.Study, trial_id: int) -> None:
     """Re-queue an interrupted trial now, as the heartbeat retry would after the grace period."""
     from optuna.storages import RetryHeartbeatStaleTrialCallback
 
-    RetryHeartbeatStaleTrialCallback()(study, study._storage.get_trial(trial_id))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # ExperimentalWarning: the callback is experimental
+        RetryHeartbeatStaleTrialCallback()(study, study._storage.get_trial(trial_id))
 
 
 def _reconcile_retry(frozen: Any, tracker: Tracker, storage: Any, trial_id: int) -> None:

@@ -111,7 +111,7 @@ def test_validate_prints_every_profile(workdir: Path, capsys: pytest.CaptureFixt
     code, out, err = _cli(["validate", str(SWEEPS / "ablation_contr.yaml")], capsys)
     assert code == 0, err
     assert "ablation_contr (grid)" in out
-    assert "paper (8 trials: 8 cells x 1 seeds)" in out and "synthetic (8 trials" in out
+    assert "paper (8 trials: 8 cells x 1 seed)" in out and "synthetic (8 trials" in out
     assert _files(workdir) == set()
 
 

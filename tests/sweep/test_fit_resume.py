@@ -1,0 +1,74 @@
+"""The real thing: a worker training through ``cops.train.fit`` is killed with SIGKILL in
+the middle of a trial; the retry resumes Lightning from the trial's ``last.ckpt``."""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+
+from mlflow.tracking import MlflowClient
+
+from cops.sweep import Sweep, fit_objective, run_sweep, run_worker, schema
+from tests.sweep.conftest import cli_args, cops_sweep, sweep_options, write_spec
+from tests.sweep.test_recovery import _one_complete_per_cell, _running_with_checkpoint, _wait
+
+
+def _fit_spec(root: Path) -> dict:
+    return {
+        "name": "fit_resume",
+        "base": {
+            "preset": "synthetic",
+            "overrides": {
+                "network.name": "nlspn",
+                "data.root": str(root / "synthetic-ms2"),
+                "data.synthesize": {"preset": "ms2", "frames": 20, "size": [32, 64], "seed": 0},
+                "trainer.max_epochs": 6,
+                "trainer.limit_train_batches": 2,
+                "trainer.limit_val_batches": 1,
+                "trainer.limit_test_batches": 1,
+            },
+        },
+        "cells": [{"label": "COPS", "overrides": {}}],
+        "seeds": [0],
+        "objective": {"metric": "test/all/rmse"},
+        "profiles": {"paper": {}},
+    }
+
+
+def test_a_worker_killed_mid_fit_resumes_from_last_checkpoint(stores: Path) -> None:
+    path = write_spec(stores / "fit.yaml", _fit_spec(stores))
+    sweep = Sweep.load(path, **sweep_options(stores))
+    assert run_sweep(sweep, workers=0).enqueued.added == 1
+    log = open(stores / "worker.log", "wb")  # noqa: SIM115 - closed below
+    worker = cops_sweep("worker", str(path), *cli_args(stores), cwd=stores, stdout=log, stderr=log)
+    try:
+        _wait("the first epoch's checkpoint", lambda: bool(_running_with_checkpoint(sweep)), 600)
+    finally:
+        worker.send_signal(signal.SIGKILL)
+        worker.wait(timeout=60)
+        log.close()
+    study = sweep.study()
+    assert study is not None
+    (victim,) = study.get_trials()
+    assert victim.state.name == "RUNNING", (stores / "worker.log").read_text()[-3000:]
+
+    report = run_worker(sweep, objective=fit_objective, poll_interval=0.5)
+    assert [o.state for o in report.outcomes] == ["COMPLETE"], report.outcomes
+    _one_complete_per_cell(sweep)
+    retry = study.get_trials()[-1]
+    assert retry.system_attrs["failed_trial"] == victim.number
+    assert retry.user_attrs["resume_epoch"] >= 1
+    metrics = retry.user_attrs["metrics"]
+    assert {"test/day/rmse", "test/night/rmse", "test/rain/rmse", "test/all/rmse"} <= set(metrics)
+    # Lightning itself restarted past epoch 0: the retry's run logs no epoch-0 step.
+    client = MlflowClient(tracking_uri=sweep.tracking_uri)
+    epochs = [m.value for m in client.get_metric_history(retry.user_attrs["run_id"], "epoch")]
+    assert epochs and min(epochs) >= 1
+    run = client.get_run(retry.user_attrs["run_id"])
+    assert run.info.status == "FINISHED" and run.data.tags[schema.TAG_STATE] == "COMPLETE"
+    assert "train/loss" in run.data.metrics and "val/rmse" in run.data.metrics
+    artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
+    assert {"config.yaml", "checkpoints", "panels"} <= artifacts
+    panels = {Path(a.path).name for a in client.list_artifacts(run.info.run_id, "panels")}
+    assert {"day.png", "night.png", "rain.png"} <= panels
+    assert client.get_run(victim.user_attrs["run_id"]).info.status == "FAILED"
