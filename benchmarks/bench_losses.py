@@ -122,6 +122,7 @@ def measure_one(
 ) -> dict[str, Any]:
     """Time forward and backward of one loss term on one scene (run in a child process)."""
     from cops.losses import (
+        BLOCK_SIZES,
         _plan_blocks,
         _pseudo_classes,
         _sample_per_class,
@@ -142,7 +143,8 @@ def measure_one(
             int(classes[i][eligible[i]].unique().numel()) for i in range(batch)
         )
         smp = _sample_per_class(classes, eligible, n=60, generator=g)
-        plan = _plan_blocks(smp, psi_min=1, psi_max=20, max_elems=1 << 22)
+        sizes = BLOCK_SIZES.get(pseudo.device.type, BLOCK_SIZES["cpu"])
+        plan = _plan_blocks(smp, psi_min=1, psi_max=20, sizes=sizes)
         info["samples"] = smp.flat.numel()
         # Entries computed (the negative blocks serve both orders; masked blocks count whole).
         info["entries_m"] = sum((b.r1 - b.r0) * (b.c1 - b.c0) for b in plan.neg + plan.pos) / 1e6

@@ -41,20 +41,29 @@ __all__ = [
 #: Predicted depths are clamped to at least this many metres before the log of L_SI.
 SI_MIN_DEPTH = 1e-3
 
-#: Largest (rows x columns) similarity block the contrastive loss materialises at once. About
-#: 16 MiB of float32 per block, with at most three such buffers alive, so the loss's working
-#: memory stays ~50 MiB at any batch size (paper scale: one pseudo-class of 60 queries against a
-#: band of 41 classes is 60 x 2460 = 0.15M, far below this).
-CHUNK_ELEMS = 1 << 22
-
 #: The contrastive loss keeps its forward exponentials for backward up to this many bytes
-#: (one multiply-add per pair less in backward) and recomputes the rest.
+#: (one matmul and one exp per pair less in backward) and recomputes the rest.
 SAVED_BLOCK_BYTES = 256 << 20
 
-#: Consecutive pseudo-classes share one block while it has fewer entries than this (per-call
-#: overhead dominates small blocks), or while at least this fraction of its entries are wanted.
-MERGE_BELOW_ELEMS = 1 << 16
-MERGE_MIN_FILL = 0.75
+
+class _BlockSizes(NamedTuple):
+    """How the contrastive loss tiles the band of its similarity matrix (method.md 4.8)."""
+
+    max_elems: int
+    """Largest (rows x columns) block materialised at once; at most ~3 such buffers are alive."""
+    merge_below: int
+    """Consecutive pseudo-classes always share a block smaller than this (per-call overhead)."""
+    min_fill: float
+    """Otherwise they share one while at least this fraction of its entries are wanted."""
+
+
+#: Per device type. CPU: 16 MiB float32 blocks, merged only when little is wasted (measured in
+#: ``benchmarks/bench_losses.py``). CUDA: bigger blocks, merged more eagerly, since a kernel
+#: launch costs far more than the wasted entries (not tuned: no GPU was at hand).
+BLOCK_SIZES: dict[str, _BlockSizes] = {
+    "cpu": _BlockSizes(max_elems=1 << 22, merge_below=1 << 13, min_fill=0.9),
+    "cuda": _BlockSizes(max_elems=1 << 25, merge_below=1 << 22, min_fill=0.5),
+}
 
 
 def _zero_with_graph(x: Tensor) -> Tensor:
@@ -221,6 +230,8 @@ def _sample_per_class(
     y = classes.reshape(-1)[flat]
     span = int(y.max()) - int(y.min()) + 1 if flat.numel() else 1
     group = img * span + (y - (y.min() if flat.numel() else 0))  # (E,) unique per (image, class)
+    if classes.shape[0] * span < 2**31:
+        group = group.to(torch.int32)  # sorts about twice as fast as int64
     order = torch.sort(group, stable=True).indices
     flat, img, y, group = flat[order], img[order], y[order], group[order]
     if n is not None and flat.numel():
@@ -232,79 +243,89 @@ def _sample_per_class(
     return _Samples(flat, img, y)
 
 
+Span = tuple[int, int, int, int]  # (r0, r1, c0, c1): rows [r0, r1) against columns [c0, c1)
+
+
 class _Block(NamedTuple):
     """Rows ``[r0, r1)`` (queries) against columns ``[c0, c1)`` (references) of the sorted
-    samples. ``masked``: the block spans several (image, class) groups, so each row keeps only
-    its own column range (single-group blocks are exact and skip the mask)."""
+    samples. A block merged from several (image, class) groups lists each group's own span in
+    ``groups``; its entries outside them are zeroed (``_zero_outside``). ``groups`` is empty
+    for a block of one group, whose span is the whole block."""
 
     r0: int
     r1: int
     c0: int
     c1: int
-    masked: bool
+    groups: tuple[Span, ...] = ()
 
 
 class _Plan(NamedTuple):
     """Which blocks of the sorted sample-by-sample similarity matrix the loss needs.
 
-    ``neg`` covers each unordered negative pair once: row ``q`` against its negatives above
-    its class, columns ``[pos1[q], band1[q])`` (``psi_min <= y_k - y_q <= psi_max``, same
-    image); the negatives below come from the other sample's row, by symmetry of ``s``.
-    ``pos``: each counted query against its positive region ``[pos0[q], pos1[q])``
-    (``|y_q - y_k| < psi_min``, the query itself included and masked out).
+    ``neg`` covers each unordered negative pair once: a group's queries against the negatives
+    above their class (``psi_min <= y_k - y_q <= psi_max``, same image); the negatives below
+    come from the other group's block, by symmetry of ``s``. ``pos``: each counted group's
+    queries against their positive region ``|y_q - y_k| < psi_min`` (the query itself
+    included, and zeroed). ``n_pos`` (M,) is ``|P(q)|``, clamped to 1 for uncounted queries.
     """
 
     neg: list[_Block]
     pos: list[_Block]
-    pos0: Tensor  # (M,) long
-    pos1: Tensor  # (M,) long
-    band1: Tensor  # (M,) long
-    n_pos: Tensor  # (M,) |P(q)|, clamped to >= 1 (only counted rows use it)
+    n_pos: Tensor
 
 
-def _merge_spans(
-    spans: list[tuple[int, int, int, int]],
-    *,
-    max_elems: int,
-    min_elems: int,
-    min_fill: float,
-) -> list[_Block]:
-    """Greedily merge consecutive groups' (r0, r1, c0, c1) spans into blocks.
+def _merge_spans(spans: list[Span], sizes: _BlockSizes) -> list[_Block]:
+    """Greedily merge consecutive groups' spans into blocks.
 
-    A block grows while it stays under ``max_elems`` entries and either is small (under
-    ``min_elems``: per-call overhead dominates there) or at least ``min_fill`` of its entries are
-    wanted (the union of banded windows wastes the rest). A group too big for ``max_elems`` on
-    its own is split by rows.
+    A block grows while it stays under ``sizes.max_elems`` entries and either is small (under
+    ``sizes.merge_below``: per-call overhead dominates there) or at least ``sizes.min_fill`` of
+    its entries are wanted (the union of banded spans wastes the rest). A group too big for
+    ``max_elems`` on its own is split by rows.
     """
+    max_elems = sizes.max_elems
     blocks: list[_Block] = []
-    cur: list[int] | None = None  # [r0, r1, c0, c1, wanted entries, groups]
+    cur: list[Span] = []  # the groups of the block being built, wanted entries
+    wanted = 0
 
     def flush() -> None:
-        if cur is not None and cur[4] > 0:
-            blocks.append(_Block(cur[0], cur[1], cur[2], cur[3], masked=cur[5] > 1))
+        if wanted > 0:
+            r0, c0, r1, c1 = cur[0][0], cur[0][2], cur[-1][1], cur[-1][3]
+            blocks.append(_Block(r0, r1, c0, c1, tuple(cur) if len(cur) > 1 else ()))
 
-    for r0, r1, c0, c1 in spans:
-        wanted = (r1 - r0) * (c1 - c0)
-        if cur is not None and cur[1] == r0:
-            total = (r1 - cur[0]) * (c1 - cur[2])
-            if total <= max_elems and (total <= min_elems or cur[4] + wanted >= min_fill * total):
-                cur[1], cur[3], cur[4], cur[5] = r1, c1, cur[4] + wanted, cur[5] + 1
+    for span in spans:
+        r0, r1, c0, c1 = span
+        size = (r1 - r0) * (c1 - c0)
+        if cur and cur[-1][1] == r0:
+            total = (r1 - cur[0][0]) * (c1 - cur[0][2])
+            small = total <= sizes.merge_below
+            if total <= max_elems and (small or wanted + size >= sizes.min_fill * total):
+                cur.append(span)
+                wanted += size
                 continue
         flush()
-        cur = None
-        if wanted == 0:
-            continue
-        if wanted > max_elems:
+        cur, wanted = [], 0
+        if size > max_elems:
             step = max(1, max_elems // (c1 - c0))
-            blocks.extend(_Block(s, min(s + step, r1), c0, c1, False) for s in range(r0, r1, step))
-        else:
-            cur = [r0, r1, c0, c1, wanted, 1]
+            blocks.extend(_Block(s, min(s + step, r1), c0, c1) for s in range(r0, r1, step))
+        elif size > 0:
+            cur, wanted = [span], size
     flush()
     return blocks
 
 
-def _plan_blocks(samples: _Samples, *, psi_min: int, psi_max: int | None, max_elems: int) -> _Plan:
-    """Cover the band of the similarity matrix with blocks of at most ``max_elems`` entries.
+def _zero_outside(x: Tensor, b: _Block) -> Tensor:
+    """Zero the entries of block ``x`` (R, K) outside its groups' spans, in place."""
+    for r0, r1, c0, c1 in b.groups:
+        rows = slice(r0 - b.r0, r1 - b.r0)
+        x[rows, : c0 - b.c0] = 0.0
+        x[rows, c1 - b.c0 :] = 0.0
+    return x
+
+
+def _plan_blocks(
+    samples: _Samples, *, psi_min: int, psi_max: int | None, sizes: _BlockSizes
+) -> _Plan:
+    """Cover the band of the similarity matrix with blocks of ``sizes``.
 
     Samples are sorted by (image, class), so for one (image, class) group the positives and
     the upper negatives are contiguous column ranges. A query has a loss only if it has a
@@ -312,9 +333,8 @@ def _plan_blocks(samples: _Samples, *, psi_min: int, psi_max: int | None, max_el
     method.md section 4.6), but every sample still serves as a negative for the others.
     """
     y, img = samples.cls, samples.batch
-    empty = y.new_zeros(0)
     if y.numel() == 0:
-        return _Plan([], [], empty, empty, empty, empty)
+        return _Plan([], [], y.new_zeros(0))
     y_min, y_max = int(y.min()), int(y.max())
     # With no upper margin every class of the image is in the band.
     reach = max(psi_max if psi_max is not None else y_max - y_min, psi_min)
@@ -332,27 +352,17 @@ def _plan_blocks(samples: _Samples, *, psi_min: int, psi_max: int | None, max_el
 
     neg_spans, pos_spans = [], []
     for r0, r1, b0, b1, p0, p1 in bounds:
-        neg_spans.append((r0, r1, p1, b1))
+        neg_spans.append((r0, r1, p1, b1))  # the negatives above the group's class
         has_positive = p1 - p0 >= 2  # someone besides the query itself
         has_negative = (p0 - b0) + (b1 - p1) >= 1
         if has_positive and has_negative:
             pos_spans.append((r0, r1, p0, p1))
-    pos0_s, pos1_s, band1_s = (t.repeat_interleave(counts) for t in (pos0, pos1, band1))
-    opts = {"max_elems": max_elems, "min_elems": MERGE_BELOW_ELEMS}
+    n_pos = ((pos1 - pos0 - 1).clamp(min=1)).repeat_interleave(counts)  # (M,)
     return _Plan(
-        neg=_merge_spans(neg_spans, **opts, min_fill=MERGE_MIN_FILL),
-        pos=_merge_spans(pos_spans, **opts, min_fill=MERGE_MIN_FILL),
-        pos0=pos0_s,
-        pos1=pos1_s,
-        band1=band1_s,
-        n_pos=(pos1_s - pos0_s - 1).clamp(min=1),  # (M,)
+        neg=_merge_spans(neg_spans, sizes),
+        pos=_merge_spans(pos_spans, sizes),
+        n_pos=n_pos.to(torch.get_default_dtype()),
     )
-
-
-def _row_mask(b: _Block, lo: Tensor, hi: Tensor) -> Tensor:
-    """(R, K) bool: column ``c`` of row ``r`` is in ``[lo[r], hi[r])``."""
-    cols = torch.arange(b.c0, b.c1, device=lo.device)  # (K,)
-    return (cols >= lo[b.r0 : b.r1, None]) & (cols < hi[b.r0 : b.r1, None])
 
 
 def _self_entries(block: Tensor, b: _Block) -> Tensor:
@@ -384,25 +394,24 @@ class _BandContrast(torch.autograd.Function):
     def forward(ctx: FunctionCtx, f: Tensor, plan: _Plan, inv_tau: float) -> Tensor:
         # f: (M, C) L2-normalised sample features.
         fq, fk = _shifted_pair(f, inv_tau)
+        n_pos = plan.n_pos.to(f.dtype)
         S = f.new_zeros(f.shape[0])  # (M,) sum over N(q) of e_qk
-        kept: list[Tensor] = []  # the first blocks, for backward
+        kept: list[Tensor] = []  # blocks 0 .. len(kept) - 1, for backward
         budget = SAVED_BLOCK_BYTES // f.element_size()
-        for b in plan.neg:
-            e = _neg_block(fq, fk, plan, b)  # (R, K)
+        for i, b in enumerate(plan.neg):
+            e = _neg_block(fq, fk, b)  # (R, K)
             S[b.r0 : b.r1] += e.sum(1)
             S[b.c0 : b.c1] += e.sum(0)
-            if budget >= e.numel():
+            if len(kept) == i and budget >= e.numel():  # a prefix of the blocks
                 kept.append(e)
                 budget -= e.numel()
         L = torch.log(S) + inv_tau  # (M,), -inf only for queries without negatives
         loss = f.new_zeros(f.shape[0])  # (M,) 0 where a query is not counted
         for b in plan.pos:
             a = fq[b.r0 : b.r1, :-1] @ f[b.c0 : b.c1].T  # (R, P) = s / tau
-            terms = F.softplus(L[b.r0 : b.r1, None] - a)
-            if b.masked:
-                terms.mul_(_row_mask(b, plan.pos0, plan.pos1))
+            terms = _zero_outside(F.softplus(L[b.r0 : b.r1, None] - a), b)
             _self_entries(terms, b).zero_()  # k != q in P(q)
-            loss[b.r0 : b.r1] = terms.sum(1) / plan.n_pos[b.r0 : b.r1]
+            loss[b.r0 : b.r1] = terms.sum(1) / n_pos[b.r0 : b.r1]
         ctx.save_for_backward(f, S, L, *kept)
         ctx.plan, ctx.inv_tau = plan, inv_tau  # type: ignore[attr-defined]
         return loss
@@ -414,15 +423,14 @@ class _BandContrast(torch.autograd.Function):
         plan: _Plan = ctx.plan
         inv_tau: float = ctx.inv_tau
         fq, fk = _shifted_pair(f, inv_tau)
+        n_pos = plan.n_pos.to(f.dtype)
         grad_f = torch.zeros_like(f)  # (M, C)
         coef = f.new_zeros(f.shape[0])  # (M,) dloss/dL_q / S_q / tau: the negatives' weight
         for b in plan.pos:
             rows, cols = slice(b.r0, b.r1), slice(b.c0, b.c1)
-            g = grad_loss[rows] / plan.n_pos[rows]  # (R,) dloss/dl_q / |P|
-            sig = torch.sigmoid(L[rows, None] - fq[rows, :-1] @ f[cols].T)  # (R, P)
-            if b.masked:
-                sig.mul_(_row_mask(b, plan.pos0, plan.pos1))
-            _self_entries(sig, b).zero_()
+            g = grad_loss[rows] / n_pos[rows]  # (R,) dloss/dl_q / |P|
+            sig = _zero_outside(torch.sigmoid(L[rows, None] - fq[rows, :-1] @ f[cols].T), b)
+            _self_entries(sig, b).zero_()  # (R, P)
             coef[rows] = g * sig.sum(1) / S[rows] * inv_tau  # counted rows have S > 0
             ds = sig.mul_(-inv_tau * g[:, None])  # (R, P) dloss/ds on the positives
             grad_f[rows] += ds @ f[cols]
@@ -434,7 +442,7 @@ class _BandContrast(torch.autograd.Function):
             if i < len(kept):
                 ds = kept[i] * weight
             else:
-                ds = _neg_block(fq, fk, plan, b).mul_(weight)  # recomputed
+                ds = _neg_block(fq, fk, b).mul_(weight)  # recomputed
             grad_f[rows] += ds @ f[cols]
             grad_f[cols] += ds.T @ f[rows]
         return grad_f, None, None
@@ -447,12 +455,9 @@ def _shifted_pair(f: Tensor, inv_tau: float) -> tuple[Tensor, Tensor]:
     return torch.cat([f * inv_tau, -inv_tau * ones], 1), torch.cat([f, ones], 1)
 
 
-def _neg_block(fq: Tensor, fk: Tensor, plan: _Plan, b: _Block) -> Tensor:
-    """(R, K) ``e_qk = exp(a_qk - 1/tau)`` of a negative block, 0 outside each row's range."""
-    e = (fq[b.r0 : b.r1] @ fk[b.c0 : b.c1].T).exp_()
-    if b.masked:
-        e.mul_(_row_mask(b, plan.pos1, plan.band1))
-    return e
+def _neg_block(fq: Tensor, fk: Tensor, b: _Block) -> Tensor:
+    """(R, K) ``e_qk = exp(a_qk - 1/tau)`` of a negative block, 0 outside its groups' spans."""
+    return _zero_outside((fq[b.r0 : b.r1] @ fk[b.c0 : b.c1].T).exp_(), b)
 
 
 def _work_dtype(dtype: torch.dtype, temperature: float) -> torch.dtype:
@@ -498,9 +503,9 @@ def contrastive_loss(
        queries, then the mean over images with at least one counted query.
 
     Cost: samples are sorted by (image, class); each class's queries meet only the band of
-    classes within ``psi_max`` of theirs, chunk by chunk (``CHUNK_ELEMS``), with a
-    max-shifted log-sum-exp and a hand-written backward that recomputes the similarities, so
-    memory is bounded at any batch size (method.md section 4.8).
+    classes within ``psi_max`` of theirs, block by block (``BLOCK_SIZES``), with a
+    max-shifted log-sum-exp and a hand-written backward that reuses or recomputes the blocks,
+    so memory is bounded at any batch size (method.md section 4.8).
 
     Args:
         features: (B, C, H, W) the projection head's raw output (normalised here).
@@ -539,7 +544,8 @@ def contrastive_loss(
     classes, eligible = _pseudo_classes(pseudo_depth, gt, bin_width=bin_width)  # (B, HW)
     samples = _sample_per_class(classes, eligible, n=n, generator=generator)
     dtype = _work_dtype(features.dtype, temperature)
-    plan = _plan_blocks(samples, psi_min=psi_min, psi_max=psi_max, max_elems=CHUNK_ELEMS)
+    sizes = BLOCK_SIZES.get(features.device.type, BLOCK_SIZES["cpu"])
+    plan = _plan_blocks(samples, psi_min=psi_min, psi_max=psi_max, sizes=sizes)
     if not plan.pos:
         return _zero_with_graph(features)
 

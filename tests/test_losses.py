@@ -17,9 +17,9 @@ from cops import losses
 from cops.losses import (
     _plan_blocks,
     _pseudo_classes,
-    _row_mask,
     _sample_per_class,
     _sample_si_pixels,
+    _zero_outside,
     base_loss,
     contrastive_loss,
     edge_smoothness,
@@ -182,21 +182,43 @@ def test_contrastive_float32_matches_float64_reference() -> None:
     assert got.item() == pytest.approx(ref_contrastive(s["features"], s["pseudo"], s["gt"]), 1e-5)
 
 
-def test_contrastive_chunking_does_not_change_value_or_gradient(
-    monkeypatch: pytest.MonkeyPatch,
+@pytest.mark.parametrize(
+    "sizes",
+    [
+        losses._BlockSizes(max_elems=7, merge_below=0, min_fill=0.9),  # a few rows per block
+        losses._BlockSizes(max_elems=1, merge_below=0, min_fill=0.9),  # one row per block
+        losses._BlockSizes(max_elems=1 << 20, merge_below=1 << 20, min_fill=0.0),  # one block
+        losses.BLOCK_SIZES["cuda"],
+    ],
+)
+def test_contrastive_block_sizes_do_not_change_value_or_gradient(
+    monkeypatch: pytest.MonkeyPatch, sizes: losses._BlockSizes
 ) -> None:
     s = _scene(22)
     results = []
-    for budget in (losses.CHUNK_ELEMS, 7, 1):  # one chunk per class, a few rows, one row
-        monkeypatch.setattr(losses, "CHUNK_ELEMS", budget)
+    for cpu_sizes in (losses.BLOCK_SIZES["cpu"], sizes):
+        monkeypatch.setitem(losses.BLOCK_SIZES, "cpu", cpu_sizes)
         feats = s["features"].clone().requires_grad_()
         loss = contrastive_loss(feats, s["pseudo"], s["gt"], n=None, psi_max=3)
         loss.backward()
         assert feats.grad is not None
         results.append((loss.detach(), feats.grad))
-    for loss, grad in results[1:]:
-        torch.testing.assert_close(loss, results[0][0], rtol=1e-12, atol=0)
-        torch.testing.assert_close(grad, results[0][1], rtol=1e-10, atol=1e-14)
+    torch.testing.assert_close(results[1][0], results[0][0], rtol=1e-12, atol=0)
+    torch.testing.assert_close(results[1][1], results[0][1], rtol=1e-10, atol=1e-14)
+
+
+def test_contrastive_saved_blocks_do_not_change_gradient(monkeypatch: pytest.MonkeyPatch) -> None:
+    s = _scene(23, H=12, W=16)
+    sizes = losses._BlockSizes(max_elems=1 << 22, merge_below=0, min_fill=0.9)
+    monkeypatch.setitem(losses.BLOCK_SIZES, "cpu", sizes)  # many blocks of different sizes
+    grads = []
+    for saved in (1 << 30, 0, 600 * 8, 2000 * 8):  # all, none, and two partial prefixes
+        monkeypatch.setattr(losses, "SAVED_BLOCK_BYTES", saved)
+        feats = s["features"].clone().requires_grad_()
+        contrastive_loss(feats, s["pseudo"], s["gt"], n=None, psi_max=3).backward()
+        grads.append(feats.grad)
+    for grad in grads[1:]:
+        torch.testing.assert_close(grad, grads[0], rtol=1e-10, atol=1e-14)
 
 
 @pytest.mark.parametrize(("psi_min", "psi_max", "tau", "bw"), MARGINS)
@@ -225,19 +247,15 @@ def test_contrastive_gradient_matches_autograd_reference(
 @pytest.mark.parametrize(("psi_min", "psi_max"), [(1, 3), (2, 4), (1, None)])
 @pytest.mark.parametrize(("max_elems", "merge_below"), [(1 << 22, 1 << 16), (40, 0), (1, 0)])
 def test_blocks_cover_every_pair_exactly_once(
-    monkeypatch: pytest.MonkeyPatch,
-    psi_min: int,
-    psi_max: int | None,
-    max_elems: int,
-    merge_below: int,
+    psi_min: int, psi_max: int | None, max_elems: int, merge_below: int
 ) -> None:
     # Merged (masked) blocks, single-class blocks and row-split blocks must all cover each
     # unordered negative pair once and each counted query's positive region once.
-    monkeypatch.setattr(losses, "MERGE_BELOW_ELEMS", merge_below)
     s = _scene(31, B=3, H=8, W=10)
     classes, eligible = _pseudo_classes(s["pseudo"], s["gt"], bin_width=0.5)
     smp = _sample_per_class(classes, eligible, n=4, generator=_gen(0))
-    plan = _plan_blocks(smp, psi_min=psi_min, psi_max=psi_max, max_elems=max_elems)
+    sizes = losses._BlockSizes(max_elems=max_elems, merge_below=merge_below, min_fill=0.9)
+    plan = _plan_blocks(smp, psi_min=psi_min, psi_max=psi_max, sizes=sizes)
     M = smp.flat.numel()
     dist = (smp.cls[:, None] - smp.cls[None, :]).abs()
     same = smp.batch[:, None] == smp.batch[None, :]
@@ -245,23 +263,24 @@ def test_blocks_cover_every_pair_exactly_once(
     pos = same & (dist < psi_min)  # the query itself included
     counted = (pos.sum(1) >= 2) & neg.any(1)
 
-    def coverage(blocks: list[losses._Block], lo: Tensor, hi: Tensor) -> Tensor:
+    def coverage(blocks: list[losses._Block]) -> Tensor:
         cover = torch.zeros(M, M, dtype=torch.long)
         for b in blocks:
             assert (b.r1 - b.r0) * (b.c1 - b.c0) <= max(max_elems, b.c1 - b.c0)
-            m = _row_mask(b, lo, hi) if b.masked else torch.ones(b.r1 - b.r0, b.c1 - b.c0)
-            cover[b.r0 : b.r1, b.c0 : b.c1] += m.long()
+            ones = _zero_outside(torch.ones(b.r1 - b.r0, b.c1 - b.c0), b)
+            cover[b.r0 : b.r1, b.c0 : b.c1] += ones.long()
         return cover
 
-    cover_neg = coverage(plan.neg, plan.pos1, plan.band1)
+    cover_neg = coverage(plan.neg)
     assert torch.equal(cover_neg + cover_neg.T, neg.long())
-    cover_pos = coverage(plan.pos, plan.pos0, plan.pos1)
+    cover_pos = coverage(plan.pos)
     assert torch.equal(cover_pos, (pos & counted[:, None]).long())
+    assert torch.equal(plan.n_pos[counted], pos.sum(1)[counted].to(plan.n_pos.dtype) - 1)
     blocks = plan.neg + plan.pos
     if merge_below > 0:
-        assert any(b.masked for b in blocks)  # small classes share blocks
+        assert any(b.groups for b in blocks)  # small classes share blocks
     if max_elems == 1:
-        assert not any(b.masked for b in blocks)  # one row per block
+        assert not any(b.groups for b in blocks)  # one row per block
 
 
 def test_contrastive_tiny_temperature_stays_exact() -> None:
