@@ -6,11 +6,13 @@ Two settings (issue 3 and 6):
 With ``--device cuda`` the paper setting runs at the paper's batch 12 instead.
 
 One step = ``net(batch)`` in training mode, ``(depth + aux + guidance).mean().backward()``;
-the figure is the median of ``--repeats`` steps after one warm-up step. Each (network, size)
-runs in a fresh subprocess, so peak memory is that step's alone: on the CPU the growth of the
-process's peak RSS over the RSS after building the network and the batch (activations,
-gradients, allocator slack; the weights themselves are excluded); on CUDA
-``torch.cuda.max_memory_allocated`` minus the memory allocated before the first step.
+the figures are the median of ``--repeats`` steps after one warm-up step, in wall-clock time
+and in the process's CPU time (``time.process_time``: with ``--threads 1`` it is the step's
+compute, and it stays meaningful when other jobs load the machine; with more threads it is
+their sum). Each (network, size) runs in a fresh subprocess, so peak memory is that step's
+alone: on the CPU the growth of the process's peak RSS over the RSS after building the network
+and the batch (activations, gradients, allocator slack; the weights themselves are excluded);
+on CUDA ``torch.cuda.max_memory_allocated`` minus the memory allocated before the first step.
 
 Run: ``.venv/bin/python -m benchmarks.bench_networks [--sizes tiny,paper] [--networks a,b]
 [--repeats 3] [--device cpu|cuda] [--threads N]``. It prints a Markdown table for BENCHMARKS.md.
@@ -82,10 +84,10 @@ def measure_one(
         base = torch.cuda.memory_allocated()
     else:
         base = _current_rss_mib()
-    times = []
+    times, cpu_times = [], []
     for i in range(repeats + 1):
         net.zero_grad(set_to_none=True)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = net(data)
         loss = out.depth.mean() + out.guidance.mean()
         for weight, pred in out.aux_preds:
@@ -95,6 +97,7 @@ def measure_one(
             torch.cuda.synchronize()
         if i > 0:  # the first step warms up allocators and caches
             times.append(time.perf_counter() - t0)
+            cpu_times.append(time.process_time() - c0)
         del out, loss
     if cuda:
         peak = (torch.cuda.max_memory_allocated() - base) / 2**20
@@ -108,6 +111,7 @@ def measure_one(
         "hw": [h, w],
         "params": params,
         "ms": 1000.0 * statistics.median(times),
+        "cpu_ms": 1000.0 * statistics.median(cpu_times),
         "peak_mib": peak,
     }
 
@@ -123,10 +127,10 @@ def _run_isolated(spec: dict[str, Any]) -> dict[str, Any]:
 
 def _cell(r: dict[str, Any] | None) -> list[str]:
     if r is None:
-        return ["—", "—"]
+        return ["—", "—", "—"]
     if "error" in r:
-        return ["failed", r["error"][:60]]
-    return [f"{r['ms']:.0f}", f"{r['peak_mib']:.0f}"]
+        return ["failed", r["error"][:60], ""]
+    return [f"{r['ms']:.0f}", f"{r['cpu_ms']:.0f}", f"{r['peak_mib']:.0f}"]
 
 
 def render(results: list[dict[str, Any]], labels: dict[str, str]) -> str:
@@ -135,7 +139,7 @@ def render(results: list[dict[str, Any]], labels: dict[str, str]) -> str:
     names = sorted({r["network"] for r in results})
     head = ["network", *(f"params {s}" for s in labels)]
     for s, label in labels.items():
-        head += [f"{s} ms ({label})", f"{s} peak MiB"]
+        head += [f"{s} ms ({label})", f"{s} CPU ms", f"{s} peak MiB"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for n in names:
         row = [n]
@@ -181,8 +185,10 @@ def main(argv: list[str] | None = None) -> None:
             spec = {"name": name, "size": size, "device": args.device, "batch": b, "h": h}
             r = _run_isolated({**spec, "w": w, "repeats": args.repeats, "threads": args.threads})
             results.append(r)
-            ms, mib = _cell(r)
-            print(f"  {name:18s} {size:6s} {labels[size]}: {ms} ms, {mib} MiB", flush=True)
+            ms, cpu, mib = _cell(r)
+            print(
+                f"  {name:18s} {size:6s} {labels[size]}: {ms} ms ({cpu} CPU), {mib} MiB", flush=True
+            )
     print()
     print(render(results, labels))
 
