@@ -12,6 +12,7 @@ from collections.abc import Callable
 from typing import Any
 
 from cops.networks.base import DepthNetwork, NetOutput
+from cops.networks.bpnet import build_bpnet
 from cops.networks.completionformer import build_completionformer
 from cops.networks.cspn import build_cspn
 from cops.networks.dyspn import build_dyspn
@@ -26,6 +27,7 @@ SIZES: tuple[str, ...] = ("paper", "small", "tiny")
 
 NETWORKS: dict[str, Callable[..., DepthNetwork]] = {
     "completionformer": build_completionformer,
+    "bpnet": build_bpnet,
     "cspn": build_cspn,
     "dyspn": build_dyspn,
     "guidenet": build_guidenet,
