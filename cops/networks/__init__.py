@@ -26,8 +26,8 @@ __all__ = ["NETWORKS", "SIZES", "DepthNetwork", "NetOutput", "build_network"]
 SIZES: tuple[str, ...] = ("paper", "small", "tiny")
 
 NETWORKS: dict[str, Callable[..., DepthNetwork]] = {
-    "completionformer": build_completionformer,
     "bpnet": build_bpnet,
+    "completionformer": build_completionformer,
     "cspn": build_cspn,
     "dyspn": build_dyspn,
     "guidenet": build_guidenet,
