@@ -51,18 +51,18 @@ class _BlockSizes(NamedTuple):
 
     max_elems: int
     """Largest (rows x columns) block materialised at once; at most ~3 such buffers are alive."""
-    merge_below: int
-    """Consecutive pseudo-classes always share a block smaller than this (per-call overhead)."""
-    min_fill: float
-    """Otherwise they share one while at least this fraction of its entries are wanted."""
+    overhead_elems: int
+    """The fixed cost of one more block (calls, launches), in block entries' worth of work:
+    consecutive pseudo-classes share a block when that wastes fewer entries than this."""
 
 
-#: Per device type. CPU: 16 MiB float32 blocks, merged only when little is wasted (measured in
-#: ``benchmarks/bench_losses.py``). CUDA: bigger blocks, merged more eagerly, since a kernel
-#: launch costs far more than the wasted entries (not tuned: no GPU was at hand).
+#: Per device type. CPU: 16 MiB float32 blocks; a block's ~25 calls cost about as much as
+#: 8k-16k entries (2k-16k all time the same within noise in ``benchmarks/bench_losses.py``).
+#: CUDA: bigger blocks, merged eagerly, as a kernel launch costs far more than computing
+#: wasted entries (untuned: no GPU was at hand).
 BLOCK_SIZES: dict[str, _BlockSizes] = {
-    "cpu": _BlockSizes(max_elems=1 << 22, merge_below=1 << 13, min_fill=0.9),
-    "cuda": _BlockSizes(max_elems=1 << 25, merge_below=1 << 22, min_fill=0.5),
+    "cpu": _BlockSizes(max_elems=1 << 22, overhead_elems=1 << 13),
+    "cuda": _BlockSizes(max_elems=1 << 25, overhead_elems=1 << 21),
 }
 
 
@@ -266,29 +266,31 @@ class _Plan(NamedTuple):
     above their class (``psi_min <= y_k - y_q <= psi_max``, same image); the negatives below
     come from the other group's block, by symmetry of ``s``. ``pos``: each counted group's
     queries against their positive region ``|y_q - y_k| < psi_min`` (the query itself
-    included, and zeroed). ``n_pos`` (M,) is ``|P(q)|``, clamped to 1 for uncounted queries.
+    included, and zeroed). ``n_pos`` (M,) is ``|P(q)|``, clamped to 1 for uncounted queries;
+    ``pos0``, ``pos1``, ``band1`` are each query's column bounds.
     """
 
     neg: list[_Block]
     pos: list[_Block]
     n_pos: Tensor
+    pos0: Tensor  # (M,) long: row q's positive region is [pos0[q], pos1[q])
+    pos1: Tensor  # (M,) long: row q's upper negatives are [pos1[q], band1[q])
+    band1: Tensor  # (M,) long
 
 
 def _merge_spans(spans: list[Span], sizes: _BlockSizes) -> list[_Block]:
     """Greedily merge consecutive groups' spans into blocks.
 
-    A block grows while it stays under ``sizes.max_elems`` entries and either is small (under
-    ``sizes.merge_below``: per-call overhead dominates there) or at least ``sizes.min_fill`` of
-    its entries are wanted (the union of banded spans wastes the rest). A group too big for
-    ``max_elems`` on its own is split by rows.
+    The next group joins the current block when the merged block stays under
+    ``sizes.max_elems`` entries and wastes fewer than ``sizes.overhead_elems`` entries more than
+    the two blocks would separately (the union of banded spans computes entries nobody wants).
+    A group too big for ``max_elems`` on its own is split by rows.
     """
-    max_elems = sizes.max_elems
     blocks: list[_Block] = []
-    cur: list[Span] = []  # the groups of the block being built, wanted entries
-    wanted = 0
+    cur: list[Span] = []  # the groups of the block being built
 
     def flush() -> None:
-        if wanted > 0:
+        if cur:
             r0, c0, r1, c1 = cur[0][0], cur[0][2], cur[-1][1], cur[-1][3]
             blocks.append(_Block(r0, r1, c0, c1, tuple(cur) if len(cur) > 1 else ()))
 
@@ -296,30 +298,37 @@ def _merge_spans(spans: list[Span], sizes: _BlockSizes) -> list[_Block]:
         r0, r1, c0, c1 = span
         size = (r1 - r0) * (c1 - c0)
         if cur and cur[-1][1] == r0:
-            total = (r1 - cur[0][0]) * (c1 - cur[0][2])
-            small = total <= sizes.merge_below
-            if total <= max_elems and (small or wanted + size >= sizes.min_fill * total):
+            before = (cur[-1][1] - cur[0][0]) * (cur[-1][3] - cur[0][2])
+            merged = (r1 - cur[0][0]) * (c1 - cur[0][2])
+            if merged <= sizes.max_elems and merged - before - size < sizes.overhead_elems:
                 cur.append(span)
-                wanted += size
                 continue
         flush()
-        cur, wanted = [], 0
-        if size > max_elems:
-            step = max(1, max_elems // (c1 - c0))
+        cur = []
+        if size > sizes.max_elems:
+            step = max(1, sizes.max_elems // (c1 - c0))
             blocks.extend(_Block(s, min(s + step, r1), c0, c1) for s in range(r0, r1, step))
         elif size > 0:
-            cur, wanted = [span], size
+            cur = [span]
     flush()
     return blocks
 
 
-def _zero_outside(x: Tensor, b: _Block) -> Tensor:
-    """Zero the entries of block ``x`` (R, K) outside its groups' spans, in place."""
-    for r0, r1, c0, c1 in b.groups:
-        rows = slice(r0 - b.r0, r1 - b.r0)
-        x[rows, : c0 - b.c0] = 0.0
-        x[rows, c1 - b.c0 :] = 0.0
-    return x
+def _zero_outside(x: Tensor, b: _Block, lo: Tensor, hi: Tensor) -> Tensor:
+    """Zero the entries of block ``x`` (R, K) outside each row's ``[lo[q], hi[q])``, in place.
+
+    A block of a few groups zeroes its waste by slicing (cost ~ the waste); one of many small
+    groups by a mask (a few whole-block passes, but a constant number of calls).
+    """
+    if len(b.groups) <= 4:
+        for r0, r1, c0, c1 in b.groups:
+            rows = slice(r0 - b.r0, r1 - b.r0)
+            x[rows, : c0 - b.c0] = 0.0
+            x[rows, c1 - b.c0 :] = 0.0
+        return x
+    cols = torch.arange(b.c0, b.c1, device=x.device)  # (K,)
+    keep = (cols >= lo[b.r0 : b.r1, None]) & (cols < hi[b.r0 : b.r1, None])  # (R, K)
+    return x.mul_(keep)
 
 
 def _plan_blocks(
@@ -334,7 +343,7 @@ def _plan_blocks(
     """
     y, img = samples.cls, samples.batch
     if y.numel() == 0:
-        return _Plan([], [], y.new_zeros(0))
+        return _Plan([], [], *(y.new_zeros(0),) * 4)
     y_min, y_max = int(y.min()), int(y.max())
     # With no upper margin every class of the image is in the band.
     reach = max(psi_max if psi_max is not None else y_max - y_min, psi_min)
@@ -357,11 +366,14 @@ def _plan_blocks(
         has_negative = (p0 - b0) + (b1 - p1) >= 1
         if has_positive and has_negative:
             pos_spans.append((r0, r1, p0, p1))
-    n_pos = ((pos1 - pos0 - 1).clamp(min=1)).repeat_interleave(counts)  # (M,)
+    pos0_q, pos1_q, band1_q = (t.repeat_interleave(counts) for t in (pos0, pos1, band1))
     return _Plan(
         neg=_merge_spans(neg_spans, sizes),
         pos=_merge_spans(pos_spans, sizes),
-        n_pos=n_pos.to(torch.get_default_dtype()),
+        n_pos=(pos1_q - pos0_q - 1).clamp(min=1).to(torch.get_default_dtype()),
+        pos0=pos0_q,
+        pos1=pos1_q,
+        band1=band1_q,
     )
 
 
@@ -399,7 +411,7 @@ class _BandContrast(torch.autograd.Function):
         kept: list[Tensor] = []  # blocks 0 .. len(kept) - 1, for backward
         budget = SAVED_BLOCK_BYTES // f.element_size()
         for i, b in enumerate(plan.neg):
-            e = _neg_block(fq, fk, b)  # (R, K)
+            e = _neg_block(fq, fk, b, plan)  # (R, K)
             S[b.r0 : b.r1] += e.sum(1)
             S[b.c0 : b.c1] += e.sum(0)
             if len(kept) == i and budget >= e.numel():  # a prefix of the blocks
@@ -409,7 +421,7 @@ class _BandContrast(torch.autograd.Function):
         loss = f.new_zeros(f.shape[0])  # (M,) 0 where a query is not counted
         for b in plan.pos:
             a = fq[b.r0 : b.r1, :-1] @ f[b.c0 : b.c1].T  # (R, P) = s / tau
-            terms = _zero_outside(F.softplus(L[b.r0 : b.r1, None] - a), b)
+            terms = _zero_outside(F.softplus(L[b.r0 : b.r1, None] - a), b, plan.pos0, plan.pos1)
             _self_entries(terms, b).zero_()  # k != q in P(q)
             loss[b.r0 : b.r1] = terms.sum(1) / n_pos[b.r0 : b.r1]
         ctx.save_for_backward(f, S, L, *kept)
@@ -429,8 +441,8 @@ class _BandContrast(torch.autograd.Function):
         for b in plan.pos:
             rows, cols = slice(b.r0, b.r1), slice(b.c0, b.c1)
             g = grad_loss[rows] / n_pos[rows]  # (R,) dloss/dl_q / |P|
-            sig = _zero_outside(torch.sigmoid(L[rows, None] - fq[rows, :-1] @ f[cols].T), b)
-            _self_entries(sig, b).zero_()  # (R, P)
+            sig = torch.sigmoid(L[rows, None] - fq[rows, :-1] @ f[cols].T)  # (R, P)
+            _self_entries(_zero_outside(sig, b, plan.pos0, plan.pos1), b).zero_()
             coef[rows] = g * sig.sum(1) / S[rows] * inv_tau  # counted rows have S > 0
             ds = sig.mul_(-inv_tau * g[:, None])  # (R, P) dloss/ds on the positives
             grad_f[rows] += ds @ f[cols]
@@ -442,7 +454,7 @@ class _BandContrast(torch.autograd.Function):
             if i < len(kept):
                 ds = kept[i] * weight
             else:
-                ds = _neg_block(fq, fk, b).mul_(weight)  # recomputed
+                ds = _neg_block(fq, fk, b, plan).mul_(weight)  # recomputed
             grad_f[rows] += ds @ f[cols]
             grad_f[cols] += ds.T @ f[rows]
         return grad_f, None, None
@@ -455,9 +467,10 @@ def _shifted_pair(f: Tensor, inv_tau: float) -> tuple[Tensor, Tensor]:
     return torch.cat([f * inv_tau, -inv_tau * ones], 1), torch.cat([f, ones], 1)
 
 
-def _neg_block(fq: Tensor, fk: Tensor, b: _Block) -> Tensor:
+def _neg_block(fq: Tensor, fk: Tensor, b: _Block, plan: _Plan) -> Tensor:
     """(R, K) ``e_qk = exp(a_qk - 1/tau)`` of a negative block, 0 outside its groups' spans."""
-    return _zero_outside((fq[b.r0 : b.r1] @ fk[b.c0 : b.c1].T).exp_(), b)
+    e = (fq[b.r0 : b.r1] @ fk[b.c0 : b.c1].T).exp_()
+    return _zero_outside(e, b, plan.pos1, plan.band1)
 
 
 def _work_dtype(dtype: torch.dtype, temperature: float) -> torch.dtype:

@@ -185,9 +185,9 @@ def test_contrastive_float32_matches_float64_reference() -> None:
 @pytest.mark.parametrize(
     "sizes",
     [
-        losses._BlockSizes(max_elems=7, merge_below=0, min_fill=0.9),  # a few rows per block
-        losses._BlockSizes(max_elems=1, merge_below=0, min_fill=0.9),  # one row per block
-        losses._BlockSizes(max_elems=1 << 20, merge_below=1 << 20, min_fill=0.0),  # one block
+        losses._BlockSizes(max_elems=7, overhead_elems=0),  # a few rows per block
+        losses._BlockSizes(max_elems=1, overhead_elems=0),  # one row per block
+        losses._BlockSizes(max_elems=1 << 20, overhead_elems=1 << 20),  # one block
         losses.BLOCK_SIZES["cuda"],
     ],
 )
@@ -209,7 +209,7 @@ def test_contrastive_block_sizes_do_not_change_value_or_gradient(
 
 def test_contrastive_saved_blocks_do_not_change_gradient(monkeypatch: pytest.MonkeyPatch) -> None:
     s = _scene(23, H=12, W=16)
-    sizes = losses._BlockSizes(max_elems=1 << 22, merge_below=0, min_fill=0.9)
+    sizes = losses._BlockSizes(max_elems=1 << 22, overhead_elems=20)
     monkeypatch.setitem(losses.BLOCK_SIZES, "cpu", sizes)  # many blocks of different sizes
     grads = []
     for saved in (1 << 30, 0, 600 * 8, 2000 * 8):  # all, none, and two partial prefixes
@@ -245,16 +245,16 @@ def test_contrastive_gradient_matches_autograd_reference(
 
 
 @pytest.mark.parametrize(("psi_min", "psi_max"), [(1, 3), (2, 4), (1, None)])
-@pytest.mark.parametrize(("max_elems", "merge_below"), [(1 << 22, 1 << 16), (40, 0), (1, 0)])
+@pytest.mark.parametrize(("max_elems", "overhead"), [(1 << 22, 1 << 14), (40, 10), (1, 0)])
 def test_blocks_cover_every_pair_exactly_once(
-    psi_min: int, psi_max: int | None, max_elems: int, merge_below: int
+    psi_min: int, psi_max: int | None, max_elems: int, overhead: int
 ) -> None:
     # Merged (masked) blocks, single-class blocks and row-split blocks must all cover each
     # unordered negative pair once and each counted query's positive region once.
     s = _scene(31, B=3, H=8, W=10)
     classes, eligible = _pseudo_classes(s["pseudo"], s["gt"], bin_width=0.5)
     smp = _sample_per_class(classes, eligible, n=4, generator=_gen(0))
-    sizes = losses._BlockSizes(max_elems=max_elems, merge_below=merge_below, min_fill=0.9)
+    sizes = losses._BlockSizes(max_elems=max_elems, overhead_elems=overhead)
     plan = _plan_blocks(smp, psi_min=psi_min, psi_max=psi_max, sizes=sizes)
     M = smp.flat.numel()
     dist = (smp.cls[:, None] - smp.cls[None, :]).abs()
@@ -263,22 +263,24 @@ def test_blocks_cover_every_pair_exactly_once(
     pos = same & (dist < psi_min)  # the query itself included
     counted = (pos.sum(1) >= 2) & neg.any(1)
 
-    def coverage(blocks: list[losses._Block]) -> Tensor:
+    def coverage(blocks: list[losses._Block], lo: Tensor, hi: Tensor) -> Tensor:
         cover = torch.zeros(M, M, dtype=torch.long)
         for b in blocks:
             assert (b.r1 - b.r0) * (b.c1 - b.c0) <= max(max_elems, b.c1 - b.c0)
-            ones = _zero_outside(torch.ones(b.r1 - b.r0, b.c1 - b.c0), b)
+            ones = _zero_outside(torch.ones(b.r1 - b.r0, b.c1 - b.c0), b, lo, hi)
             cover[b.r0 : b.r1, b.c0 : b.c1] += ones.long()
         return cover
 
-    cover_neg = coverage(plan.neg)
+    cover_neg = coverage(plan.neg, plan.pos1, plan.band1)
     assert torch.equal(cover_neg + cover_neg.T, neg.long())
-    cover_pos = coverage(plan.pos)
+    cover_pos = coverage(plan.pos, plan.pos0, plan.pos1)
     assert torch.equal(cover_pos, (pos & counted[:, None]).long())
     assert torch.equal(plan.n_pos[counted], pos.sum(1)[counted].to(plan.n_pos.dtype) - 1)
     blocks = plan.neg + plan.pos
-    if merge_below > 0:
-        assert any(b.groups for b in blocks)  # small classes share blocks
+    if overhead > 100:
+        assert any(len(b.groups) > 4 for b in blocks)  # many small classes share a block
+    if overhead == 10:
+        assert any(0 < len(b.groups) <= 4 for b in blocks)  # a few classes share one
     if max_elems == 1:
         assert not any(b.groups for b in blocks)  # one row per block
 
