@@ -243,7 +243,7 @@ def _sample_per_class(
     return _Samples(flat, img, y)
 
 
-Span = tuple[int, int, int, int]  # (r0, r1, c0, c1): rows [r0, r1) against columns [c0, c1)
+_Span = tuple[int, int, int, int]  # (r0, r1, c0, c1): rows [r0, r1) against columns [c0, c1)
 
 
 class _Block(NamedTuple):
@@ -256,7 +256,7 @@ class _Block(NamedTuple):
     r1: int
     c0: int
     c1: int
-    groups: tuple[Span, ...] = ()
+    groups: tuple[_Span, ...] = ()
 
 
 class _Plan(NamedTuple):
@@ -278,7 +278,7 @@ class _Plan(NamedTuple):
     band1: Tensor  # (M,) long
 
 
-def _merge_spans(spans: list[Span], sizes: _BlockSizes) -> list[_Block]:
+def _merge_spans(spans: list[_Span], sizes: _BlockSizes) -> list[_Block]:
     """Greedily merge consecutive groups' spans into blocks.
 
     The next group joins the current block when the merged block stays under
@@ -287,7 +287,7 @@ def _merge_spans(spans: list[Span], sizes: _BlockSizes) -> list[_Block]:
     A group too big for ``max_elems`` on its own is split by rows.
     """
     blocks: list[_Block] = []
-    cur: list[Span] = []  # the groups of the block being built
+    cur: list[_Span] = []  # the groups of the block being built
 
     def flush() -> None:
         if cur:
@@ -532,7 +532,8 @@ def contrastive_loss(
         generator: random source of the sampling, on ``features``' device.
 
     Returns:
-        0-dim loss; 0 (with a graph, so ``backward`` works) when no image has a counted query.
+        0-dim loss (float32, or the features' dtype if wider); 0 (with a graph, so
+        ``backward`` works) when no image has a counted query.
     """
     if features.dim() != 4:
         raise ValueError(f"features must be (B, C, H, W), got shape {tuple(features.shape)}")
@@ -573,7 +574,8 @@ def contrastive_loss(
     n_img = torch.zeros(B, device=f.device).index_add_(0, samples.batch, counted.float())  # (B,)
     sum_img = per_query.new_zeros(B).index_add(0, samples.batch, per_query)  # (B,)
     has = n_img > 0
-    return (sum_img[has] / n_img[has]).mean().to(torch.promote_types(features.dtype, torch.float32))
+    loss = (sum_img[has] / n_img[has]).mean()
+    return loss.to(torch.promote_types(features.dtype, torch.float32))  # float64 only for tiny tau
 
 
 # ---------------------------------------------------------------------------------------------
