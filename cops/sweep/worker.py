@@ -253,11 +253,8 @@ def _run_trial(
     storage = study._storage
     started = time.perf_counter()
     with _Heartbeat(storage, trial_id, sweep.heartbeat_interval):
-        number = storage.get_trial(trial_id).number
-        sweep.reseed_sampler(study, number)
-        trial = optuna.Trial(study, trial_id)
         frozen = storage.get_trial(trial_id)
-        _reconcile_retry(frozen, tracker, storage, trial_id)
+        number = frozen.number
         setup: TrialSetup | None = None
         run_id: str | None = None
         metrics: dict[str, float] = {}
@@ -268,6 +265,9 @@ def _run_trial(
         fit_seconds = 0.0
         interrupted: BaseException | None = None
         try:
+            _reconcile_retry(frozen, tracker, storage, trial_id)
+            sweep.reseed_sampler(study, number)
+            trial = optuna.Trial(study, trial_id)
             setup = sweep.setup_trial(trial)
             ckpt_dir = sweep.ckpt_dir(setup.cell_id, setup.seed)
             last_epoch = read_checkpoint_epoch(ckpt_dir / "last.ckpt")
@@ -434,7 +434,7 @@ def _reconcile_retry(frozen: Any, tracker: Tracker, storage: Any, trial_id: int)
                 status="FAILED",
                 error="worker lost (heartbeat stale); retried as a new trial",
             )
-    for key in ("error", "metrics", "run_id", "pruned"):
+    for key in ("error", "metrics", "run_id", "pruned", "resume_epoch", "fit_seconds"):
         if key in frozen.user_attrs:
             storage.set_trial_user_attr(trial_id, key, None)
 

@@ -88,6 +88,15 @@ def test_an_interrupted_run_resumes_only_what_is_missing(stores: Path) -> None:
     for t in stopped:
         assert client.get_run(t.user_attrs["run_id"]).info.status == "KILLED"
     done_before = {t.number for t in trials if t.state.name == "COMPLETE"}
+    # Each stopped trial resumes where it stopped: past epoch 0 if it had a checkpoint.
+    had_ckpt = {
+        t.number: read_checkpoint_epoch(
+            sweep.ckpt_dir(t.user_attrs["cell"], t.user_attrs["seed"]) / "last.ckpt"
+        )
+        is not None
+        for t in stopped
+    }
+    assert any(had_ckpt.values())
 
     # Re-running does only what is missing, and the stopped trials resume from checkpoints.
     assert run_sweep(sweep, workers=0).enqueued.added == 0
@@ -99,8 +108,12 @@ def test_an_interrupted_run_resumes_only_what_is_missing(stores: Path) -> None:
     for copy in copies:
         again = finished[copy.number]
         assert again.state.name == "COMPLETE"
-        assert again.user_attrs["resume_epoch"] >= 1
-        assert again.user_attrs["metrics"]["resumed_from"] >= 1
+        if had_ckpt[copy.system_attrs["failed_trial"]]:
+            assert again.user_attrs["resume_epoch"] >= 1
+            assert again.user_attrs["metrics"]["resumed_from"] >= 1
+        else:
+            assert again.user_attrs.get("resume_epoch") is None
+            assert again.user_attrs["metrics"]["resumed_from"] == 0
         assert again.user_attrs["error"] is None  # the stopped attempt's error is not inherited
     assert {n for n, t in finished.items() if t.state.name == "COMPLETE"} >= done_before
 
