@@ -47,7 +47,11 @@ Differences from the official code:
   so with BatchNorm's initial running statistics an untrained official GuideNet overflows to
   NaN in eval mode (measured: 1e4, 1e11, 1e33, then NaN after the four guides, at any input
   depth scale). Training mode normalises, so the trained network is unaffected; BP-Net (same
-  authors) starts its generated kernels as the identity the same way.
+  authors) starts its generated kernels as the identity the same way. Early in training the
+  eval-mode output can still be far off (measured on the contract scenes at 64x160, Adam
+  lr 1e-3: eval smooth-L1 36 at step 0, 1e9 at step 10, 22 = the training loss by step 40), because
+  the running statistics lag behind the guides' fast-growing activations; validation numbers
+  of the first few dozen steps mean little for GuideNet.
 - The official loss is a masked MSE (mean over all pixels of ((gt > 1e-3) (pred - gt))^2); the
   benchmark trains every network with the shared base loss, and ``cops.losses.masked_mse`` is
   the official one as an option. The official recipe: AdamW lr 1e-3, wd 0.05, MultiStepLR at
