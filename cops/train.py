@@ -30,12 +30,10 @@ from torch import Tensor, nn
 
 from cops.config import ConfigError, TrainConfig
 from cops.losses import base_loss, contrastive_loss, pseudo_weights, scale_invariant_loss
-from cops.metrics import MetricAccumulator
+from cops.metrics import METRIC_NAMES, MetricAccumulator
 from cops.networks import DepthNetwork, NetOutput, build_network
 
 __all__ = ["CopsModule", "EMACallback", "NonFiniteLossError", "fit", "needs_pseudo"]
-
-METRICS: tuple[str, ...] = ("rmse", "mae", "irmse", "imae")
 
 
 class NonFiniteLossError(RuntimeError):
@@ -172,7 +170,7 @@ class CopsModule(pl.LightningModule):
         if self._val.count == 0:
             return
         values = self._val.compute()
-        self.log_dict({f"val/{k}": values[k] for k in METRICS}, sync_dist=True)
+        self.log_dict({f"val/{k}": values[k] for k in METRIC_NAMES}, sync_dist=True)
 
     def on_test_epoch_start(self) -> None:
         acc = lambda: MetricAccumulator(  # noqa: E731
@@ -199,13 +197,13 @@ class CopsModule(pl.LightningModule):
                 continue
             pooled["all/dense" if key.endswith("/dense") else "all"].append(acc)
             for metric, value in acc.compute().items():
-                if metric in METRICS:
+                if metric in METRIC_NAMES:
                     results[f"test/{key}/{metric}"] = float(value)
         for key, accs in pooled.items():
             if accs:
                 merged = MetricAccumulator.pool(accs)
                 for metric, value in merged.compute().items():
-                    if metric in METRICS:
+                    if metric in METRIC_NAMES:
                         results[f"test/{key}/{metric}"] = float(value)
         self.test_results = results
         self.log_dict(results)
