@@ -37,15 +37,18 @@ def _brute_force_knn(valid: torch.Tensor, k: int) -> list[list[list[float]]]:
     return out
 
 
-@pytest.mark.parametrize("max_elements", [1 << 24, 7])  # one block, and many tiny chunks
-def test_knn_matches_brute_force(max_elements: int) -> None:
+@pytest.mark.parametrize(
+    ("tile", "max_elements"),
+    [(None, 1 << 24), (None, 7), (2, 1 << 24), (2, 7), (3, 50)],  # brute / tiled, chunked
+)
+def test_knn_matches_brute_force(tile: int | None, max_elements: int) -> None:
     g = torch.Generator().manual_seed(0)
     valid = torch.rand(3, 1, 6, 9, generator=g) < 0.2
     valid[1] = False
     valid[1, 0, 2, 3] = valid[1, 0, 5, 8] = True  # only two points: the list repeats
     valid[2] = False
     valid[2, 0, 0, 0] = True  # a single point
-    index, offset = nearest_valid_points(valid, 4, max_elements=max_elements)
+    index, offset = nearest_valid_points(valid, 4, tile=tile, max_elements=max_elements)
     assert index.shape == (3, 4, 54) and offset.shape == (3, 2, 4, 54)
     want = _brute_force_knn(valid, 4)
     flat = valid.reshape(3, -1)
@@ -60,6 +63,19 @@ def test_knn_matches_brute_force(max_elements: int) -> None:
     # Nearest first, and a pixel that is itself valid is its own nearest neighbour.
     assert (d2.diff(dim=1) >= 0).all()
     assert (index[:, 0][flat] == n.expand(3, 54)[flat]).all()
+
+
+def test_tiled_knn_equals_every_pixel_against_every_point() -> None:
+    """LiDAR-like masks (points only in the lower part, three densities), tile 8 vs brute."""
+    g = torch.Generator().manual_seed(3)
+    density = torch.tensor([0.002, 0.02, 0.2]).view(3, 1, 1, 1)
+    valid = torch.rand(3, 1, 40, 70, generator=g) < density
+    valid[:, :, :15] = False  # an empty "sky": its pixels reach far for their neighbours
+    valid[0, 0, 39, 0] = True  # at least one point everywhere
+    tiled, t_off = nearest_valid_points(valid, 4, tile=8, max_elements=5000)
+    _, b_off = nearest_valid_points(valid, 4, tile=None)
+    torch.testing.assert_close((t_off**2).sum(1), (b_off**2).sum(1), rtol=0, atol=0)
+    assert valid.reshape(3, -1).gather(1, tiled.reshape(3, -1)).all()
 
 
 def test_knn_with_unique_distances_returns_the_exact_indices() -> None:
