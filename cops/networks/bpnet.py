@@ -33,8 +33,9 @@ level; the coarsest level has the fewest, one per occupied 32x32 cell, so ``forw
 those first and raises ``DataError`` naming the image when an image has fewer than
 ``min_points`` (default 1). With 1 to 3 points at a level the 4-neighbour list repeats the
 farthest point found, exactly as the official CUDA ``dist_kernel4`` does; with none the
-official kernel indexes ``argbest[-1]`` (out of bounds), which is the likely cause of the
-paper's "cannot run on ViViD's 500 points". Note that 500 random points over ViViD's 256x320
+official kernel indexes ``argbest[-1]`` (out of bounds), the likely reason the COPS paper
+says BP-Net "cannot perform the pre-processing step required to generate first stage depth
+map under highly sparse depth input" (ViViD). Note that 500 random points over ViViD's 256x320
 occupy nearly all of its 80 coarsest cells, so this implementation does run there; set
 ``min_points=4`` to demand four distinct neighbours at the coarsest level.
 
@@ -44,9 +45,8 @@ Differences from the official code:
   chunked so memory stays bounded at any image size, and pruned to one candidate list per 8x8
   pixel tile (provably the same neighbours; 14x faster than all-pairs at 256x640 with 5%
   points); exact up to ties, which the official kernel breaks by preferring the later point.
-  The per-pixel conv is
-  ``cops.networks.ops.local_conv``; einops' Rearrange is ``nn.PixelShuffle``; timm's DropPath
-  is ``_drop_path``. SyncBN is ``nn.BatchNorm2d``.
+  The per-pixel conv is ``cops.networks.ops.local_conv``; einops' Rearrange is
+  ``nn.PixelShuffle``; timm's DropPath is ``_drop_path``; SyncBN is ``nn.BatchNorm2d``.
 - A pixel is valid where ``cops.data.valid_mask`` says so (depth > 0) instead of > 1e-3 m.
 - WPool divides by ``max(sum of weights, 1e-6)`` instead of ``sum + 1e-6``: the exact softmax
   mean in every occupied cell (the official form biases it low by up to 0.1% at level 5).
@@ -63,9 +63,10 @@ Official training recipe (AdamW lr 1e-3, wd 0.05, OneCycle, EMA 0.9999, gradient
     optim.scheduler=onecycle optim.ema_decay=0.9999 trainer.gradient_clip_val=0.1
     trainer.max_epochs=30
 
-(the official OneCycle also sets div_factor 40, final_div_factor 0.1, pct_start 0.1, cosine
-annealing, momentum cycling 0.85-0.95 and 10% lr noise; the official loss is the multi-scale
-masked MSE, the benchmark uses the shared L_GT with the same 2^-2k weights.)
+(cops' ``onecycle`` has the official div_factor 40, final_div_factor 0.1, pct_start 0.1 and
+cosine annealing, without the official momentum cycling 0.85-0.95 and 10% lr noise. The
+official loss is the multi-scale masked MSE; the benchmark uses the shared L_GT with the same
+2^-2k weights.)
 """
 
 from __future__ import annotations
@@ -353,17 +354,17 @@ def _head(cin: int, mid: int, cout: int, final: nn.Module) -> nn.Sequential:
     return nn.Sequential(conv_bn_relu(cin, mid), nn.Conv2d(mid, cout, 3, padding=1), final)
 
 
-class _UpCat(nn.Module):
-    """Up-sample cat(feature, depth) of the coarser level and merge it with the skip."""
+class _UpMerge(nn.Module):
+    """Up-sample a coarser feature and merge it with the skip (official ``UpCat`` / ``UpCC``)."""
 
     def __init__(self, cin: int, cout: int) -> None:
         super().__init__()
-        self.up = _up(cin + 1, cout)
+        self.up = _up(cin, cout)
         self.merge = conv_bn_relu(2 * cout, cout)
 
-    def forward(self, skip: Tensor, feat: Tensor, depth: Tensor) -> Tensor:
-        up = self.up(torch.cat([feat, depth], dim=1))  # (B, C, 2h, 2w)
-        return self.merge(torch.cat([up, skip], dim=1))
+    def forward(self, x: Tensor, skip: Tensor) -> Tensor:
+        """x (B, cin, h, w), skip (B, cout, 2h, 2w) -> (B, cout, 2h, 2w)."""
+        return self.merge(torch.cat([self.up(x), skip], dim=1))
 
 
 class _BilateralPropagation(nn.Module):
@@ -400,18 +401,6 @@ class _BilateralPropagation(nn.Module):
         return depth.view(b, 1, h, w)
 
 
-class _UNetUp(nn.Module):
-    """Up-sample the deeper UNet feature and merge it with the skip (official ``UpCC``)."""
-
-    def __init__(self, cin: int, cout: int) -> None:
-        super().__init__()
-        self.up = _up(cin, cout)
-        self.merge = conv_bn_relu(2 * cout, cout)
-
-    def forward(self, x: Tensor, skip: Tensor) -> Tensor:
-        return self.merge(torch.cat([self.up(x), skip], dim=1))
-
-
 class _FusionUNet(nn.Module):
     """MF: the official ``UBNet``, a U-Net of ``depth`` stride-2 stages (widths x2, capped)."""
 
@@ -433,7 +422,7 @@ class _FusionUNet(nn.Module):
         for i in range(1, depth + 1):
             cout = min(cin * 2, cap)
             self.encoder.append(_stage(cin, cout, rates[i * blocks : (i + 1) * blocks], 2))
-            self.decoder.append(_UNetUp(cout, cin))
+            self.decoder.append(_UpMerge(cout, cin))
             cin = cout
 
     def forward(self, x: Tensor) -> Tensor:
@@ -514,7 +503,8 @@ class _Level(nn.Module):
         super().__init__()
         self.level = level
         scale = 2**level
-        self.up = None if cin is None else _UpCat(cin, channels)
+        # The coarser level's feature and depth, up-sampled and merged with XI_level.
+        self.up = None if cin is None else _UpMerge(cin + 1, channels)
         # WPool's weights: one logit per full-resolution pixel of each cell (pixel shuffle).
         self.pool_logits = (
             None
@@ -552,7 +542,7 @@ class _Level(nn.Module):
             feat = skip
         else:
             assert feat is not None and depth is not None
-            feat = self.up(skip, feat, depth)  # (B, C, h, w)
+            feat = self.up(torch.cat([feat, depth], dim=1), skip)  # (B, C, h, w)
         scale = 2**self.level
         if self.pool_logits is None:
             sp, sp_valid = sparse, valid
