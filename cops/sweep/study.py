@@ -684,7 +684,10 @@ class Sweep:
                 row[key] = value
             rows.append(row)
         columns = [*schema.COLUMNS, *config_keys, *metric_keys]
-        return pd.DataFrame(rows, columns=columns)
+        frame = pd.DataFrame(rows, columns=columns)
+        for key in config_keys:  # keep 60 an int and null a None (the table's "-"), not NaN
+            frame[key] = pd.Series([row.get(key) for row in rows], dtype=object)
+        return frame
 
     def best(self) -> pd.Series | None:
         """The results row of the best COMPLETE, current trial by the objective, or None."""
