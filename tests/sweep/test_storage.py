@@ -1,0 +1,47 @@
+"""Storage set-up: SQLite pragmas, read-only opening, the several-hosts warning, masking."""
+
+from __future__ import annotations
+
+import sqlite3
+from pathlib import Path
+
+import optuna
+import pytest
+
+from cops.sweep.storage import StorageError, mask_url, open_storage, register_host, storage_exists
+
+
+def test_sqlite_storage_is_wal_and_read_only_opening_creates_nothing(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'sub' / 'optuna.db'}"
+    assert not storage_exists(url)
+    with pytest.raises(StorageError, match="no such database"):
+        open_storage(url, create=False)
+    assert not (tmp_path / "sub").exists()
+    storage = open_storage(url, heartbeat_interval=2, grace_period=5)
+    assert storage.heartbeat_interval == 2 and storage.grace_period == 5
+    assert (
+        type(storage.heartbeat_stale_trial_callback).__name__ == "RetryHeartbeatStaleTrialCallback"
+    )
+    optuna.create_study(study_name="s", storage=storage)
+    with sqlite3.connect(tmp_path / "sub" / "optuna.db") as conn:
+        assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert storage_exists(url)
+
+
+def test_sqlite_shared_by_several_hosts_warns(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'optuna.db'}"
+    study = optuna.create_study(study_name="s", storage=open_storage(url))
+    register_host(study, url)  # this host alone: fine
+    study.set_user_attr("cops:host:other-node", 1234)
+    with pytest.warns(RuntimeWarning, match="several hosts .*other-node.*postgresql"):
+        register_host(study, url)
+
+
+def test_passwords_are_masked() -> None:
+    assert mask_url("postgresql+psycopg://cops:s3cret@db:5432/optuna") == (
+        "postgresql+psycopg://cops:***@db:5432/optuna"
+    )
+    assert mask_url("sqlite:///cops-runs/optuna.db") == "sqlite:///cops-runs/optuna.db"
+    with pytest.raises(StorageError) as info:
+        open_storage("redis://user:s3cret@host:6379/0")
+    assert "s3cret" not in str(info.value)
