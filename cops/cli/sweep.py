@@ -233,8 +233,9 @@ def demo(
     workers: Annotated[int, typer.Option("--workers", "-w", min=1, help="Local workers.")] = 2,
     runs_dir: RunsDirOpt = None,
 ) -> None:
-    """The main job (`make demo`): the synthetic ablation_contr sweep, then where it stands."""
+    """The main job (`make demo`): the synthetic ablation_contr sweep, then its table."""
     from cops.sweep import run_sweep
+    from cops.tables.publish import sweep_table
 
     spec = Path("sweeps/ablation_contr.yaml")
     if not spec.is_file():
@@ -242,6 +243,7 @@ def demo(
     sweep = _sweep(spec, "synthetic", None, None, runs_dir)
     result = run_sweep(sweep, workers=workers, objective="fit")
     _print_status(sweep)
+    typer.echo("\n" + sweep_table(sweep).to_markdown())
     typer.echo(
         f"watch: mlflow ui --backend-store-uri {sweep.tracking_uri}  |  "
         f"optuna-dashboard {sweep.storage_url}"

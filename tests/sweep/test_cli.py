@@ -124,3 +124,11 @@ def test_status_and_studies_on_an_empty_store_create_nothing(
     code, out, _ = _cli(["studies", "--storage", f"sqlite:///{workdir / 'optuna.db'}"], capsys)
     assert code == 0 and "no studies" in out
     assert _files(workdir) == {Path("ok.yaml")}
+
+
+def test_demo_outside_the_repository_exits_2(
+    workdir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, _, err = _cli(["demo"], capsys)
+    assert code == 2 and "demo: sweeps/ablation_contr.yaml not found" in err
+    assert _files(workdir) == set()
