@@ -38,6 +38,8 @@ __all__ = [
     "label_for",
     "resolve_cells",
     "resolve_overrides",
+    "trial_hash",
+    "varying_keys",
 ]
 
 

@@ -173,7 +173,7 @@ class Sweep:
         if spec.mode == "grid":
             self._cells = resolve_cells(spec, self.profile, source=self.source)
         else:
-            self._check_space()
+            self._space_configs()  # every bound and choice of the space resolves
         self._storage: optuna.storages.RDBStorage | None = None
         self._study: optuna.Study | None = None
 
@@ -289,9 +289,6 @@ class Sweep:
                 _, _, cfg = resolve_overrides(self.spec, self.profile, {key: value}, source=where)
                 out.append(cfg)
         return out
-
-    def _check_space(self) -> None:
-        self._space_configs()
 
     def ckpt_dir(self, cell: str, seed: int) -> Path:
         """The checkpoint folder of a cell x seed: keyed by study, cell and seed, never by
