@@ -73,7 +73,11 @@ NO_GROUP = ""  # the group id of a table without column groups
 
 
 def metric_key(condition: str, metric: str) -> str:
-    """The tracked metric key of a test value: ``test/<condition>/<metric>``."""
+    """The tracked metric key of a test value: ``test/<condition>/<metric>``.
+
+    ``condition`` may be ``<condition>/dense``: the same metric against the dense GT that only
+    synthetic data has (``test/rain/dense/rmse``).
+    """
     return f"test/{condition}/{metric}"
 
 

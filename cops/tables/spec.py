@@ -86,7 +86,9 @@ _UNITS: dict[str, dict[str, str]] = {
 
 _METRIC_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
 _ID = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
-_CONDITION = re.compile(r"^[a-z][a-z0-9_]*$")
+# A test condition, optionally against the dense GT of synthetic data (``all/dense``): the
+# ``<condition>`` part of ``test/<condition>/<metric>`` as ``cops.train.fit`` logs it.
+_CONDITION = re.compile(r"^[a-z][a-z0-9_]*(/dense)?$")
 
 
 def metric_direction(metric: str) -> Literal["minimize", "maximize"] | None:
