@@ -61,6 +61,8 @@ if TYPE_CHECKING:
     import optuna
     import pandas as pd
 
+    from cops.tables import Table
+
 __all__ = [
     "EnqueueResult",
     "Progress",
@@ -698,6 +700,17 @@ class Sweep:
             return None
         index = ok[metric].idxmin() if self.direction == "minimize" else ok[metric].idxmax()
         return ok.loc[index]
+
+    def table(self, *, source: str = "mlflow", compare_paper: bool = False) -> Table:
+        """The sweep's table laid out by the spec's ``table:`` block, from its tracked runs.
+
+        ``source``: ``mlflow`` (the runs in the tracking store) or ``optuna`` (the trials'
+        user attrs; no tracking server needed). ``compare_paper`` puts the paper's value
+        beside each of ours. Raises ``ConfigError`` when the spec has no ``table:`` block.
+        """
+        from cops.tables import sweep_table
+
+        return sweep_table(self, source=source, compare_paper=compare_paper)
 
 
 def list_studies(storage: str | None = None) -> list[StudyInfo]:
