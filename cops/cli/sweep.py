@@ -169,6 +169,8 @@ def run(
         + (f", cancelled {e.stale_cancelled} stale" if e.stale_cancelled else "")
     )
     _print_status(sweep)
+    if workers > 0 and result.progress.finished:
+        _publish_table(sweep)
     if e.failed_left:
         typer.echo(f"{e.failed_left} cell(s) failed earlier; re-queue them with --retry-failed")
     for code, log in zip(result.worker_codes, result.logs, strict=False):
@@ -235,7 +237,7 @@ def demo(
 ) -> None:
     """The main job (`make demo`): the synthetic ablation_contr sweep, then its table."""
     from cops.sweep import run_sweep
-    from cops.tables.publish import sweep_table
+    from cops.sweep.storage import mask_url
 
     spec = Path("sweeps/ablation_contr.yaml")
     if not spec.is_file():
@@ -243,10 +245,11 @@ def demo(
     sweep = _sweep(spec, "synthetic", None, None, runs_dir)
     result = run_sweep(sweep, workers=workers, objective="fit")
     _print_status(sweep)
-    typer.echo("\n" + sweep_table(sweep).to_markdown())
+    if result.progress.finished:
+        _publish_table(sweep)
     typer.echo(
-        f"watch: mlflow ui --backend-store-uri {sweep.tracking_uri}  |  "
-        f"optuna-dashboard {sweep.storage_url}"
+        f"watch: mlflow ui --backend-store-uri {mask_url(sweep.tracking_uri)}  |  "
+        f"optuna-dashboard {mask_url(sweep.storage_url)}"
     )
     if not result.ok:
         for code, log in zip(result.worker_codes, result.logs, strict=False):
@@ -282,6 +285,19 @@ def studies(storage: StorageOpt = None) -> None:
     for info in found:
         table.add_row(info.name, *(str(info.counts.get(s, 0)) for s in RUN_STATES))
     Console().print(table)
+
+
+def _publish_table(sweep: Sweep) -> None:
+    """A finished sweep's table: written (md, tex, csv, PNGs under ``<runs dir>/tables/``),
+    logged on the study's parent MLflow run, and printed as Markdown. No ``table:``, no-op."""
+    if sweep.spec.table is None:
+        return
+    from cops.tables import publish_tables
+
+    published = publish_tables(sweep)
+    typer.echo("\n" + published.table.to_markdown())
+    if published.files:
+        typer.echo(f"tables: {published.files[0].parent}")
 
 
 def _print_status(sweep: Sweep) -> None:
