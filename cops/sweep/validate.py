@@ -1,9 +1,9 @@
 """``cops-sweep validate``: check a spec completely, run nothing, create nothing.
 
 Every profile's every cell must resolve to a valid TrainConfig (unknown keys, bad values and
-unregistered networks are named), every network option must be one its builder takes, and
-search spaces must resolve at their bounds and choices. No storage, tracking store or folder
-is opened.
+unregistered networks are named), every network option must be one its builder takes,
+search spaces must resolve at their bounds and choices, and the ``table:`` block must lay the
+cells out (``cops.tables.check_table``). No storage, tracking store or folder is opened.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from cops.sweep.spec import load_spec
+from cops.sweep.spec import SpecError, load_spec
 from cops.sweep.study import Sweep
 
 __all__ = ["ProfileSummary", "ValidationReport", "validate_spec"]
@@ -45,6 +45,26 @@ class ValidationReport:
         return f"ok  {self.path}: {self.name} ({self.mode}); profiles: " + ", ".join(parts)
 
 
+def _check_table(sweep: Sweep) -> None:
+    """The ``table:`` block: its fields, and (grid) its layout against the cells."""
+    if sweep.spec.table is None:
+        return
+    from cops.config import ConfigError
+    from cops.tables import check_table, table_spec
+
+    try:
+        if sweep.is_search:
+            table_spec(sweep)  # a search's rows exist only once it ran: check the fields alone
+        else:
+            check_table(sweep)
+    except ConfigError as exc:
+        message = str(exc)
+        if message.startswith(sweep.source):
+            raise
+        # Layout errors name the field but not the file or profile: say which.
+        raise SpecError(f"{sweep.source} [{sweep.profile}]: {message}", field=exc.field) from None
+
+
 def validate_spec(path: str | Path, *, profiles: Sequence[str] | None = None) -> ValidationReport:
     """Validate ``path`` under ``profiles`` (default: all); raises ``SpecError`` (one line)."""
     path = Path(path)
@@ -54,6 +74,7 @@ def validate_spec(path: str | Path, *, profiles: Sequence[str] | None = None) ->
     for name in names:
         sweep = Sweep(spec, path=path, profile=name)
         sweep.check()
+        _check_table(sweep)
         summaries.append(
             ProfileSummary(
                 profile=name,
