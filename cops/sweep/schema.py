@@ -15,7 +15,9 @@ from typing import Any
 
 __all__ = [
     "COLUMNS",
+    "OUTCOME_ATTRS",
     "RUN_STATES",
+    "TRIAL_ATTRS",
     "CellRef",
 ]
 
@@ -53,6 +55,36 @@ COLUMNS: tuple[str, ...] = (
     COL_RUN_ID,
     COL_STALE,
     COL_ERROR,
+)
+
+#: The Optuna trial user attrs cops writes. A grid trial gets the identity ones when it is
+#: enqueued (a search trial when a worker draws its point); a worker adds the rest.
+TRIAL_ATTRS: tuple[str, ...] = (
+    "study",  # "<spec name>@<profile>"
+    "profile",
+    "cell",  # cell id
+    "label",
+    "seed",
+    "config_hash",
+    "params",  # the cell's dotted overrides plus "seed": the trial's command-line overrides
+    "git_sha",
+    "worker",  # "<host>:<pid>" of the worker that ran it
+    "run_id",  # its MLflow child run
+    "resume_epoch",  # the epoch it resumed at from its cell x seed checkpoint (absent: fresh)
+    "metrics",  # final metrics {"test/day/rmse": ...}: the results survive without MLflow
+    "fit_seconds",
+    "error",  # FAIL: one line
+    "pruned",  # PRUNED: the pruner's note
+)
+#: The attrs of one attempt's outcome: a retry copies the dead attempt's user attrs and must
+#: clear these, or it would inherit a result it did not produce.
+OUTCOME_ATTRS: tuple[str, ...] = (
+    "error",
+    "metrics",
+    "run_id",
+    "pruned",
+    "resume_epoch",
+    "fit_seconds",
 )
 
 #: Trial states, as Optuna names them.

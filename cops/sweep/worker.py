@@ -434,7 +434,7 @@ def _reconcile_retry(frozen: Any, tracker: Tracker, storage: Any, trial_id: int)
                 status="FAILED",
                 error="worker lost (heartbeat stale); retried as a new trial",
             )
-    for key in ("error", "metrics", "run_id", "pruned", "resume_epoch", "fit_seconds"):
+    for key in schema.OUTCOME_ATTRS:
         if key in frozen.user_attrs:
             storage.set_trial_user_attr(trial_id, key, None)
 

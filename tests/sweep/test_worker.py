@@ -48,6 +48,11 @@ def test_exception_fails_the_trial_and_the_worker_goes_on(stores: Path) -> None:
     done = frame[frame[schema.COL_STATE] == "COMPLETE"]
     assert done["test/all/rmse"].notna().all() and done[schema.COL_ERROR].isna().all()
     assert list(frame["loss.contrastive.n"]) == [60, 30, 40, 50]  # a varying config column
+    study = sweep.study()
+    assert study is not None
+    for t in study.get_trials():  # every attr a trial carries is a documented one
+        assert set(t.user_attrs) <= set(schema.TRIAL_ATTRS), set(t.user_attrs)
+        assert {"run_id", "metrics", "worker", "cell", "seed"} <= set(t.user_attrs)
 
     runs = {r.info.run_id: r for r in _runs(stores, sweep.name)}
     parent = [r for r in runs.values() if r.data.tags[schema.TAG_ROLE] == "study"]
