@@ -17,8 +17,10 @@ training; ``CopsModule.network`` is the exported model, with no extra inference 
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Iterable, Mapping, Sequence
+import os
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -440,16 +442,31 @@ def fit(
         enable_progress_bar=progress,
         default_root_dir=str(ckpt_path) if ckpt_path is not None else None,
     )
-    trainer.fit(module, datamodule=dm, ckpt_path=resume, weights_only=True)
-
-    results: dict[str, float] = {
-        k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")
-    }
-    best = checkpoint.best_model_path if checkpoint is not None else ""
-    test_ckpt = best if best and Path(best).exists() else None
-    trainer.test(module, datamodule=dm, ckpt_path=test_ckpt, weights_only=True, verbose=False)
+    with _process_tracking_uri_kept():
+        trainer.fit(module, datamodule=dm, ckpt_path=resume, weights_only=True)
+        results: dict[str, float] = {
+            k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")
+        }
+        best = checkpoint.best_model_path if checkpoint is not None else ""
+        test_ckpt = best if best and Path(best).exists() else None
+        trainer.test(module, datamodule=dm, ckpt_path=test_ckpt, weights_only=True, verbose=False)
     results.update(module.test_results)
     for key, value in results.items():
         if not math.isfinite(value):
             raise NonFiniteLossError(f"{key} is {value} after training")
     return dict(sorted(results.items()))
+
+
+@contextlib.contextmanager
+def _process_tracking_uri_kept() -> Iterator[None]:
+    """Undo what Lightning's ``MLFlowLogger`` does to the process: it calls
+    ``mlflow.set_tracking_uri``, which also exports ``MLFLOW_TRACKING_URI``, so one run's store
+    would become the default of every later command in the process and of its children."""
+    before = os.environ.get("MLFLOW_TRACKING_URI")
+    try:
+        yield
+    finally:
+        if os.environ.get("MLFLOW_TRACKING_URI") != before:
+            import mlflow
+
+            mlflow.set_tracking_uri(before)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -116,9 +117,20 @@ def test_fit_smoke_resume_and_metric_keys(tmp_path: Path) -> None:
         def on_train_epoch_start(self, trainer: object, module: object) -> None:
             seen.append(trainer.current_epoch)  # type: ignore[attr-defined]
 
+    # With an MLflow logger: the metrics reach its run, and Lightning's MLFlowLogger (which
+    # exports MLFLOW_TRACKING_URI) leaves the process's default tracking store as it was.
+    from lightning.pytorch.loggers import MLFlowLogger
+    from mlflow import MlflowClient
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    logger = MLFlowLogger(experiment_name="smoke", tracking_uri=uri)
+    before = os.environ.get("MLFLOW_TRACKING_URI")
     cfg2 = _tiny_cfg(tmp_path, "trainer.max_epochs=2")
-    fit(cfg2, ckpt_dir=ckpt, callbacks=[_Epochs()])  # type: ignore[arg-type]
+    fit(cfg2, ckpt_dir=ckpt, callbacks=[_Epochs()], logger=logger)  # type: ignore[arg-type]
     assert seen == [1]
+    assert os.environ.get("MLFLOW_TRACKING_URI") == before
+    logged = MlflowClient(tracking_uri=uri).get_run(logger.run_id).data.metrics
+    assert "test/all/rmse" in logged and "val/rmse" in logged
     state = torch.load(ckpt / "last.ckpt", weights_only=True)
     assert state["epoch"] == 1
 

@@ -24,6 +24,7 @@ EXPECTED_TRIALS = {  # profile "paper": cells x seeds, or the search's n_trials
     "benchmark_vivid": 14,
     "cops_networks": 12,
     "search_cops": 60,
+    "science_check": 9,  # not a paper table: the training core's check (RESULTS.md)
 }
 
 
