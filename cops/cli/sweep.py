@@ -1,4 +1,5 @@
-"""``cops-sweep validate | run | worker | status | studies | demo``: the sweep commands.
+"""``cops-sweep validate | run | worker | status | reconcile | studies | demo``: the sweep
+commands.
 
 Each command is a few lines over ``cops.sweep``; options fall back to environment variables
 (``COPS_STORAGE``, ``MLFLOW_TRACKING_URI``, ``COPS_RUNS_DIR``, ...). A bad spec, storage URL
@@ -163,6 +164,8 @@ def run(
         options={"seconds": trial_seconds},
         show_progress=progress,
     )
+    for report in result.reconciled:
+        _echo_reconcile(report)
     e = result.enqueued
     typer.echo(
         f"{sweep.name}: enqueued {e.added}, re-queued {e.retried}"
@@ -265,8 +268,51 @@ def status(
     tracking_uri: TrackingOpt = None,
     runs_dir: RunsDirOpt = None,
 ) -> None:
-    """Show a sweep's progress: trials per state and each cell's seeds and objective."""
-    _print_status(_sweep(spec, profile, storage, tracking_uri, runs_dir))
+    """Show a sweep's progress: trials per state and each cell's seeds and objective.
+
+    First ends the MLflow runs whose trials are over (``cops-sweep reconcile`` without
+    failing stale trials: a reader does not judge heartbeats).
+    """
+    from cops.sweep.reconcile import reconcile as reconcile_sweep
+
+    sweep = _sweep(spec, profile, storage, tracking_uri, runs_dir)
+    _echo_reconcile(reconcile_sweep(sweep, reap=False))
+    _print_status(sweep)
+
+
+def reconcile(
+    spec: SpecArg,
+    profile: ProfileOpt = None,
+    storage: StorageOpt = None,
+    tracking_uri: TrackingOpt = None,
+    runs_dir: RunsDirOpt = None,
+    heartbeat_interval: HeartbeatOpt = 30,
+    grace_period: GraceOpt = 120,
+    reap: Annotated[
+        bool,
+        typer.Option(help="Fail and re-queue trials whose heartbeat is older than the grace."),
+    ] = True,
+) -> None:
+    """Make MLflow agree with Optuna after crashes: end the runs of dead or finished trials.
+
+    Safe at any time, from any host; `run` and `status` call it too.
+    """
+    from cops.sweep.reconcile import reconcile as reconcile_sweep
+
+    sweep = _sweep(spec, profile, storage, tracking_uri, runs_dir, heartbeat_interval, grace_period)
+    report = reconcile_sweep(sweep, reap=reap)
+    typer.echo(str(report))
+    if report.unreachable:
+        raise typer.Exit(1)
+
+
+def _echo_reconcile(report: object) -> None:
+    """Print a reconcile report when it changed something or could not reach MLflow."""
+    from cops.sweep.reconcile import ReconcileReport
+
+    assert isinstance(report, ReconcileReport)
+    if report.changed or report.unreachable:
+        typer.echo(str(report), err=report.unreachable)
 
 
 def studies(storage: StorageOpt = None) -> None:
@@ -338,5 +384,6 @@ def register(app: typer.Typer) -> None:
     app.command("run")(run)
     app.command("worker")(worker)
     app.command("status")(status)
+    app.command("reconcile")(reconcile)
     app.command("studies")(studies)
     app.command("demo")(demo)

@@ -1,10 +1,16 @@
 """``cops-sweep run``: enqueue from one process, start local workers, show progress.
 
 The coordinator validates the spec fully first (nothing is created for a bad spec), then
-creates the study, reaps stale trials, creates the MLflow experiment and parent run (workers
+creates the study, reconciles (``cops.sweep.reconcile``: stale trials of dead workers are failed
+and re-queued, their MLflow runs ended), creates the MLflow experiment and parent run (workers
 must not race to create them), enqueues what is missing and starts ``workers`` local
-``cops-sweep worker`` processes with a live progress bar. Re-running a finished sweep finds
-nothing to enqueue, starts no worker and does not even open MLflow.
+``cops-sweep worker`` processes with a live progress bar; once they exit it reconciles again,
+which ends the parent run of a finished sweep. Re-running a finished sweep finds nothing to
+enqueue, starts no worker and creates nothing in MLflow.
+
+Workers get the storage and tracking URLs in their environment (``COPS_STORAGE``,
+``MLFLOW_TRACKING_URI``), never on their command line, which every user of the host can read
+(``ps``): a password in a URL stays out of process listings.
 
 On Ctrl-C (or SIGTERM) the workers are asked to stop: each records its trial as FAIL and
 re-queues it at once, so the next ``run`` resumes it from its checkpoint.
@@ -22,10 +28,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from cops.sweep.reconcile import ReconcileReport, reconcile
+from cops.sweep.storage import mask_url
 from cops.sweep.study import EnqueueResult, Progress, Sweep
 from cops.sweep.worker import worker_env
 
-__all__ = ["RunResult", "run_sweep", "worker_command"]
+__all__ = ["RunResult", "run_sweep", "worker_command", "worker_urls"]
 
 _STOP_TIMEOUT_S = 60.0
 
@@ -39,6 +47,7 @@ class RunResult:
     started_workers: int = 0
     worker_codes: Sequence[int] = ()
     logs: Sequence[Path] = field(default_factory=tuple)
+    reconciled: Sequence[ReconcileReport] = ()
 
     @property
     def ok(self) -> bool:
@@ -48,7 +57,8 @@ class RunResult:
 def worker_command(
     sweep: Sweep, *, objective: str = "fit", options: Mapping[str, Any] | None = None
 ) -> list[str]:
-    """The ``cops-sweep worker`` command line that joins this sweep with the same settings."""
+    """The ``cops-sweep worker`` command line that joins this sweep with the same settings
+    (run it with ``worker_urls(sweep)`` in its environment)."""
     if sweep.path is None:
         raise ValueError("run_sweep needs a sweep loaded from a spec file (Sweep.load)")
     cmd = [
@@ -59,10 +69,6 @@ def worker_command(
         str(sweep.path),
         "--profile",
         sweep.profile,
-        "--storage",
-        sweep.storage_url,
-        "--tracking-uri",
-        sweep.tracking_uri,
         "--runs-dir",
         str(sweep.runs_dir),
         "--objective",
@@ -77,6 +83,23 @@ def worker_command(
     if options and "seconds" in options:
         cmd += ["--trial-seconds", str(options["seconds"])]
     return cmd
+
+
+def worker_urls(sweep: Sweep) -> dict[str, str]:
+    """The environment variables that give a worker the sweep's storage and tracking URLs."""
+    return {"COPS_STORAGE": sweep.storage_url, "MLFLOW_TRACKING_URI": sweep.tracking_uri}
+
+
+def _reconcile(sweep: Sweep, **kwargs: Any) -> ReconcileReport:
+    """``reconcile``, but a failure is a warning: bookkeeping must not stop a sweep."""
+    import warnings
+
+    try:
+        return reconcile(sweep, **kwargs)
+    except Exception as exc:
+        text = mask_url(str(exc).strip().splitlines()[0]) if str(exc).strip() else ""
+        warnings.warn(f"reconcile: {type(exc).__name__}: {text}", RuntimeWarning, stacklevel=2)
+        return ReconcileReport(skipped=f"{type(exc).__name__}")
 
 
 @contextlib.contextmanager
@@ -106,28 +129,30 @@ def run_sweep(
     Raises ``SpecError`` for a bad spec before anything is created, and
     ``KeyboardInterrupt`` after stopping the workers when interrupted.
     """
-    import optuna
-
     sweep.check()
     study = sweep.study(create=True)
     assert study is not None
-    with contextlib.suppress(Exception), optuna_warnings_quiet():
-        optuna.storages.fail_stale_trials(study)
+    before = _reconcile(sweep)
     enqueued = sweep.enqueue(retry_failed=retry_failed)
     progress = sweep.progress()
-    if workers == 0 or (progress.waiting == 0 and progress.running == 0):
-        return RunResult(enqueued=enqueued, progress=progress)
+    if progress.waiting == 0 and progress.running == 0:
+        return RunResult(enqueued=enqueued, progress=progress, reconciled=(before,))
 
     from cops.sweep.tracking import Tracker
 
+    # Created here even when only enqueueing (workers elsewhere, --workers 0): workers that
+    # start together would race to create the parent run, and a tracking server cannot
+    # make that create-if-missing atomic.
     tracker = Tracker(sweep.tracking_uri, study=sweep.name, profile=sweep.profile)
     tracker.ensure_study(description=sweep.spec.description)
     tracker.set_parent_status("RUNNING")
+    if workers == 0:
+        return RunResult(enqueued=enqueued, progress=progress, reconciled=(before,))
 
     log_dir = sweep.runs_dir / "logs" / sweep.name
     log_dir.mkdir(parents=True, exist_ok=True)
     cmd = worker_command(sweep, objective=objective, options=options)
-    env = worker_env(workers)
+    env = {**worker_env(workers), **worker_urls(sweep)}
     procs: list[subprocess.Popen[bytes]] = []
     logs = [log_dir / f"worker-{i}.log" for i in range(workers)]
     with _sigterm_as_interrupt(), contextlib.ExitStack() as files:
@@ -139,27 +164,15 @@ def run_sweep(
         except KeyboardInterrupt:
             _stop(procs)
             raise
-    progress = sweep.progress()
-    if progress.finished:
-        tracker.set_parent_status("FINISHED")
+    after = _reconcile(sweep, tracker=tracker)  # also ends the parent run once all is done
     return RunResult(
         enqueued=enqueued,
-        progress=progress,
+        progress=sweep.progress(),
         started_workers=workers,
         worker_codes=[p.returncode for p in procs],
         logs=logs,
+        reconciled=(before, after),
     )
-
-
-@contextlib.contextmanager
-def optuna_warnings_quiet() -> Iterator[None]:
-    import warnings
-
-    import optuna
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        yield
 
 
 def _stop(procs: Sequence[subprocess.Popen[bytes]]) -> None:

@@ -15,7 +15,15 @@ callback (``RetryHeartbeatStaleTrialCallback``) and, per backend:
   cut may lose the last commits, never the file). SQLite is for one host only; using it
   from several hosts (or over NFS) gets a warning.
 - **PostgreSQL** (``postgresql+psycopg://``): ``FOR UPDATE`` works; ``pool_pre_ping`` keeps
-  idle connections that a firewall dropped from failing a trial.
+  idle connections that a firewall, a proxy or ``pg_terminate_backend`` dropped from failing a
+  trial (the next checkout reconnects). Each connection names its process
+  (``application_name = cops-sweep <host>:<pid>``, seen in ``pg_stat_activity``) and gives up
+  connecting after 10 s instead of libpq's forever. Keep the password out of the URL: libpq
+  reads ``PGPASSWORD`` or ``~/.pgpass``, so ``postgresql+psycopg://cops@db/optuna`` is enough.
+
+A connection that drops *during* a query surfaces as an ``OperationalError``;
+``retry_transient`` re-runs such a call a few times with backoff (``is_transient`` says which
+errors are worth it: lost connections, "database is locked", an unreachable tracking server).
 """
 
 from __future__ import annotations
@@ -24,10 +32,11 @@ import contextlib
 import fcntl
 import os
 import socket
+import time
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from cops.sweep.spec import SpecError
 
@@ -42,12 +51,16 @@ __all__ = [
     "check_storage_url",
     "default_runs_dir",
     "default_storage_url",
+    "is_transient",
     "mask_url",
     "open_storage",
     "register_host",
+    "retry_transient",
     "sqlite_path",
     "storage_exists",
 ]
+
+T = TypeVar("T")
 
 #: Seconds between heartbeats of a running trial, and before a silent one is failed and
 #: re-queued. The grace period must outlast anything that starves the heartbeat thread (a
@@ -58,6 +71,7 @@ DEFAULT_GRACE_PERIOD = 120
 DEFAULT_MAX_RETRY = 3
 
 _SQLITE_TIMEOUT_S = 60.0
+_CONNECT_TIMEOUT_S = 10  # libpq waits forever for an unreachable host by default
 _NETWORK_FS = {"nfs", "nfs4", "cifs", "smb3", "smbfs", "fuse.sshfs", "9p", "lustre", "gpfs"}
 
 
@@ -118,9 +132,89 @@ def _engine_kwargs(url: str) -> dict[str, Any]:
         # isolation_level=None stops pysqlite's own deferred BEGIN; _begin_immediate issues
         # the real one.
         return {"connect_args": {"timeout": _SQLITE_TIMEOUT_S, "isolation_level": None}}
-    if url.startswith(("postgresql", "mysql")):
+    if url.startswith("postgresql"):
+        from sqlalchemy.engine import make_url
+
+        connect: dict[str, Any] = {}
+        query = make_url(url).query
+        if "application_name" not in query:
+            connect["application_name"] = application_name()
+        if "connect_timeout" not in query:
+            connect["connect_timeout"] = _CONNECT_TIMEOUT_S
+        return {"pool_pre_ping": True, "pool_recycle": 1800, "connect_args": connect}
+    if url.startswith("mysql"):
         return {"pool_pre_ping": True, "pool_recycle": 1800}
     return {}
+
+
+def application_name() -> str:
+    """``cops-sweep <host>:<pid>``: how this process's database sessions are named."""
+    return f"cops-sweep {socket.gethostname()}:{os.getpid()}"[:63]  # PostgreSQL keeps 63 bytes
+
+
+# Errors that a retry can outlive: a dropped or refused connection (the database or the tracking
+# server restarting, pg_terminate_backend, a failover), a lock timeout. Matched by name along
+# the exception's cause chain, so that the wrapped forms (Optuna's StorageInternalError around
+# SQLAlchemy's OperationalError, MlflowException around requests' ConnectionError) count too.
+_TRANSIENT = {
+    ("sqlalchemy.exc", "OperationalError"),
+    ("sqlalchemy.exc", "DisconnectionError"),
+    ("sqlalchemy.exc", "InterfaceError"),
+    ("psycopg", "OperationalError"),
+    ("psycopg.errors", "AdminShutdown"),
+    ("psycopg.errors", "ConnectionException"),
+    ("requests.exceptions", "ConnectionError"),
+    ("requests.exceptions", "Timeout"),
+    ("requests.exceptions", "ChunkedEncodingError"),
+    ("urllib3.exceptions", "MaxRetryError"),
+    ("urllib3.exceptions", "ProtocolError"),
+}
+
+
+def is_transient(exc: BaseException) -> bool:
+    """True when ``exc`` (or an exception in its cause chain) is a lost or refused connection
+    or a lock timeout, which a retry may outlive; False for anything else."""
+    seen: set[int] = set()
+    current: BaseException | None = exc
+    while current is not None and id(current) not in seen:
+        seen.add(id(current))
+        if isinstance(current, ConnectionError | TimeoutError):
+            return True
+        for klass in type(current).__mro__:
+            if (klass.__module__, klass.__name__) in _TRANSIENT:
+                return True
+        current = current.__cause__ or current.__context__
+    return False
+
+
+def retry_transient(
+    call: Callable[[], T],
+    *,
+    what: str,
+    attempts: int = 8,
+    delay: float = 0.25,
+    max_delay: float = 5.0,
+) -> T:
+    """``call()``, re-run after a transient error (``is_transient``) with exponential backoff.
+
+    About 20 s in all by default: long enough for a dropped connection to be replaced or a
+    database to fail over, short enough that a dead one is reported. Other errors, and the
+    last transient one, propagate. Only for calls that are safe to repeat; Optuna's state
+    changes are (a repeated claim or finish is refused, not doubled).
+    """
+    for attempt in range(1, attempts + 1):
+        try:
+            return call()
+        except Exception as exc:
+            if attempt == attempts or not is_transient(exc):
+                raise
+            warnings.warn(
+                f"{what}: {type(exc).__name__}; retrying ({attempt}/{attempts - 1})",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            time.sleep(min(max_delay, delay * 2 ** (attempt - 1)))
+    raise AssertionError("unreachable")  # pragma: no cover
 
 
 @contextlib.contextmanager

@@ -144,12 +144,37 @@ def _sqlite_lock(uri: str) -> Iterator[None]:
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
+def _credentials_to_env(uri: str) -> str:
+    """``http://user:pass@host`` -> ``http://host``, with the credentials moved to
+    ``MLFLOW_TRACKING_USERNAME`` / ``MLFLOW_TRACKING_PASSWORD`` (MLflow's own way to pass
+    them), so that no URL this process hands on (to Lightning, to messages) holds a password.
+
+    MLflow also prints every finished run's URL on stdout for a tracking server; that print
+    is switched off (``MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT``): two lines per trial are
+    noise in a worker's log, and the URL is the server's as given.
+    """
+    os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
+    if not uri.startswith(("http:", "https:")):
+        return uri
+    from urllib.parse import unquote, urlsplit, urlunsplit
+
+    parts = urlsplit(uri)
+    if parts.username is None and parts.password is None:
+        return uri
+    if parts.username is not None:
+        os.environ["MLFLOW_TRACKING_USERNAME"] = unquote(parts.username)
+    if parts.password is not None:
+        os.environ["MLFLOW_TRACKING_PASSWORD"] = unquote(parts.password)
+    host = parts.netloc.rsplit("@", 1)[1]
+    return urlunsplit((parts.scheme, host, parts.path, parts.query, parts.fragment))
+
+
 class Tracker:
     """The MLflow side of one study, through an ``MlflowClient`` bound to ``uri``."""
 
     def __init__(self, uri: str, *, study: str, profile: str) -> None:
         check_tracking_uri(uri)
-        self.uri = uri
+        self.uri = _credentials_to_env(uri)
         self.study = study
         self.profile = profile
         self._client: MlflowClient | None = None
@@ -231,6 +256,58 @@ class Tracker:
                 )
                 self.parent_run_id = run.info.run_id
         return self.parent_run_id
+
+    def find_study(self) -> bool:
+        """Bind to the study's experiment and parent run if they exist; create nothing.
+
+        False when the tracking store (a SQLite file) or the experiment does not exist.
+        """
+        path = sqlite_path(self.uri)
+        if path is not None and not path.exists():
+            return False
+        exp = self.client.get_experiment_by_name(self.study)
+        if exp is None or exp.lifecycle_stage != "active":
+            return False
+        self.experiment_id = exp.experiment_id
+        runs = self.client.search_runs(
+            [exp.experiment_id],
+            filter_string=f"tags.`{schema.TAG_ROLE}` = 'study'",
+            max_results=1,
+            order_by=["attributes.start_time ASC"],
+        )
+        self.parent_run_id = runs[0].info.run_id if runs else None
+        return True
+
+    def reachable(self, *, timeout: float = 5.0) -> bool:
+        """False when a tracking server (http/https) does not answer ``/health`` in time.
+
+        MLflow's client retries a refused connection for minutes; a read-only command checks
+        this first so that it can go on without tracking instead of hanging.
+        """
+        if not self.uri.startswith(("http:", "https:")):
+            return True
+        import requests
+
+        try:
+            return bool(requests.get(self.uri.rstrip("/") + "/health", timeout=timeout).ok)
+        except requests.RequestException:
+            return False
+
+    def running_trial_runs(self) -> list[Any]:
+        """The study's trial runs whose MLflow status is still RUNNING (every page)."""
+        if self.experiment_id is None:
+            return []
+        out: list[Any] = []
+        token: str | None = None
+        query = f"tags.`{schema.TAG_ROLE}` = 'trial' and attributes.status = 'RUNNING'"
+        while True:
+            page = self.client.search_runs(
+                [self.experiment_id], filter_string=query, max_results=1000, page_token=token
+            )
+            out.extend(page)
+            token = page.token
+            if not token:
+                return out
 
     def set_parent_status(self, status: str) -> None:
         if self.parent_run_id is None:

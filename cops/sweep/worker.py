@@ -7,12 +7,15 @@ whenever none is waiting, which a grid must never do. It keeps optimize's guaran
   heartbeat went silent (a worker killed with SIGKILL, a lost node) become FAIL, and the
   storage's ``RetryHeartbeatStaleTrialCallback`` re-queues each as a WAITING copy;
 - while a trial runs, a thread records its heartbeat every ``heartbeat_interval`` seconds;
-- the claim is atomic (``storage.py``), so each WAITING trial runs in exactly one worker.
+- the claim is atomic (``storage.py``), so each WAITING trial runs in exactly one worker;
+- every storage call is retried after a lost connection (``retry_transient``): a database
+  restart, a failover or ``pg_terminate_backend`` costs a reconnect, not the worker.
 
 Outcomes: the objective returns -> COMPLETE with the objective metric as value;
 ``TrialPruned`` -> PRUNED (its MLflow run FINISHED, ``cops.state=PRUNED``); any other
 exception -> FAIL with the error in the trial's user attrs and on the MLflow run, and the
-worker goes on; SIGINT/SIGTERM -> the trial is FAIL'ed and re-queued at once (no heartbeat
+worker goes on (a lost connection that outlived the retries re-queues the trial, up to
+``max_retry`` times); SIGINT/SIGTERM -> the trial is FAIL'ed and re-queued at once (no heartbeat
 wait), its run KILLED, and the worker stops. Checkpoints live in a folder keyed by cell and
 seed, so every retry resumes from the last epoch of any earlier attempt.
 """
@@ -20,6 +23,7 @@ seed, so every retry resumes from the last epoch of any earlier attempt.
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import os
 import signal
@@ -36,7 +40,7 @@ from typing import TYPE_CHECKING, Any
 from cops.config import flatten
 from cops.sweep import schema
 from cops.sweep.objectives import Objective, TrialContext, fit_objective, read_checkpoint_epoch
-from cops.sweep.storage import register_host
+from cops.sweep.storage import is_transient, mask_url, register_host, retry_transient
 from cops.sweep.study import StaleTrialError, Sweep, TrialSetup
 from cops.sweep.tracking import Tracker, git_sha
 
@@ -77,12 +81,21 @@ def claim_next(study: optuna.Study) -> int | None:
     from optuna.trial import TrialState
 
     storage = study._storage
-    for t in study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
+    waiting = retry_transient(
+        lambda: study.get_trials(deepcopy=False, states=(TrialState.WAITING,)), what="claim"
+    )
+    for t in waiting:
         try:
-            if storage.set_trial_state_values(t._trial_id, state=TrialState.RUNNING):
-                return int(t._trial_id)
+            claimed = retry_transient(
+                functools.partial(
+                    storage.set_trial_state_values, t._trial_id, state=TrialState.RUNNING
+                ),
+                what="claim",
+            )
         except UpdateFinishedTrialError:
             continue
+        if claimed:
+            return int(t._trial_id)
     return None
 
 
@@ -196,7 +209,7 @@ def run_worker(
     study = sweep.study()
     if study is None:
         raise StaleTrialError(
-            f"no study {sweep.name} in {sweep.storage_url}; enqueue it first with "
+            f"no study {sweep.name} in {mask_url(sweep.storage_url)}; enqueue it first with "
             f"`cops-sweep run {sweep.source} --profile {sweep.profile} --workers 0`"
         )
     register_host(study, sweep.storage_url)
@@ -216,11 +229,16 @@ def run_worker(
                 stop.check()
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-                    optuna.storages.fail_stale_trials(study)
+                    retry_transient(
+                        lambda: optuna.storages.fail_stale_trials(study), what="reap stale"
+                    )
                 trial_id = claim_next(study)
                 if trial_id is None:
-                    running = study.get_trials(
-                        deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)
+                    running = retry_transient(
+                        lambda: study.get_trials(
+                            deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)
+                        ),
+                        what="poll",
                     )
                     if not forever and not running:
                         break
@@ -253,7 +271,7 @@ def _run_trial(
     storage = study._storage
     started = time.perf_counter()
     with _Heartbeat(storage, trial_id, sweep.heartbeat_interval):
-        frozen = storage.get_trial(trial_id)
+        frozen = retry_transient(lambda: storage.get_trial(trial_id), what="claim")
         number = frozen.number
         setup: TrialSetup | None = None
         run_id: str | None = None
@@ -264,6 +282,7 @@ def _run_trial(
         value: float | None = None
         fit_seconds = 0.0
         interrupted: BaseException | None = None
+        lost_connection = False
         try:
             _reconcile_retry(frozen, tracker, storage, trial_id)
             sweep.reseed_sampler(study, number)
@@ -302,7 +321,9 @@ def _run_trial(
             )
             attrs["run_id"] = run_id
             for key, v in attrs.items():
-                trial.set_user_attr(key, v)
+                retry_transient(
+                    functools.partial(trial.set_user_attr, key, v), what=f"trial {number}"
+                )
             ctx = TrialContext(
                 study=sweep.name,
                 profile=sweep.profile,
@@ -341,6 +362,7 @@ def _run_trial(
             state, error = TrialState.FAIL, f"interrupted ({_one_line(exc)})"
         except Exception as exc:
             state, error, trace = TrialState.FAIL, _one_line(exc), traceback.format_exc()
+            lost_connection = is_transient(exc)
     seconds = time.perf_counter() - started
     final: dict[str, Any] = {"metrics": metrics, "fit_seconds": round(fit_seconds, 3)}
     if state == TrialState.FAIL:
@@ -348,8 +370,10 @@ def _run_trial(
     elif state == TrialState.PRUNED:
         final["pruned"] = error
     recorded = _record(study, trial_id, state, value, final)
-    if interrupted is not None and recorded:
+    if recorded and interrupted is not None:
         _requeue(study, trial_id)
+    elif recorded and lost_connection:
+        _requeue(study, trial_id, max_retry=sweep.max_retry)
     if run_id is not None and setup is not None:
         try:
             tracker.finish_trial(
@@ -396,12 +420,25 @@ def _record(
     from optuna.trial import TrialState
 
     storage = study._storage
+    what = f"recording trial id {trial_id}"
+    values = [value] if state == TrialState.COMPLETE and value is not None else None
     try:
         for key, v in attrs.items():
-            storage.set_trial_user_attr(trial_id, key, v)
-        values = [value] if state == TrialState.COMPLETE and value is not None else None
-        return bool(storage.set_trial_state_values(trial_id, state=state, values=values))
+            retry_transient(
+                functools.partial(storage.set_trial_user_attr, trial_id, key, v), what=what
+            )
+        return bool(
+            retry_transient(
+                lambda: storage.set_trial_state_values(trial_id, state=state, values=values),
+                what=what,
+            )
+        )
     except UpdateFinishedTrialError:
+        # A connection lost after the commit but before its reply: the retry finds the
+        # trial already finished, by this very call.
+        now = retry_transient(lambda: storage.get_trial(trial_id), what=what)
+        if now.state == state and (values is None or now.values == values):
+            return True
         warnings.warn(
             f"trial id {trial_id} was failed as stale by another worker while it ran "
             "(heartbeat starved?); its retry counts, this result is only in MLflow",
@@ -411,13 +448,17 @@ def _record(
         return False
 
 
-def _requeue(study: optuna.Study, trial_id: int) -> None:
-    """Re-queue an interrupted trial now, as the heartbeat retry would after the grace period."""
+def _requeue(study: optuna.Study, trial_id: int, *, max_retry: int | None = None) -> None:
+    """Re-queue a FAIL'ed trial now, as the heartbeat retry would after the grace period:
+    an interrupted one always, one that lost its connection up to ``max_retry`` times."""
     from optuna.storages import RetryHeartbeatStaleTrialCallback
 
+    callback = RetryHeartbeatStaleTrialCallback(max_retry=max_retry)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # ExperimentalWarning: the callback is experimental
-        RetryHeartbeatStaleTrialCallback()(study, study._storage.get_trial(trial_id))
+        retry_transient(
+            lambda: callback(study, study._storage.get_trial(trial_id)), what="re-queue"
+        )
 
 
 def _reconcile_retry(frozen: Any, tracker: Tracker, storage: Any, trial_id: int) -> None:
