@@ -109,7 +109,9 @@ class _Heartbeat:
 
     def __enter__(self) -> _Heartbeat:
         if self.interval is not None:
-            self.storage.record_heartbeat(self.trial_id)  # before anything can hang
+            # Before anything can hang, and retried: a claimed trial without any heartbeat
+            # is never reaped (Optuna only fails trials whose heartbeat went stale).
+            retry_transient(lambda: self.storage.record_heartbeat(self.trial_id), what="heartbeat")
             self._thread = threading.Thread(target=self._beat, daemon=True, name="heartbeat")
             self._thread.start()
         return self

@@ -84,12 +84,15 @@ class Postgres:
             cur = conn.execute(sql, params or None)
             return list(cur.fetchall()) if cur.description else []
 
-    def terminate(self, application_prefix: str = "cops-sweep") -> int:
-        """``pg_terminate_backend`` every session whose application_name has the prefix."""
+    def terminate(self, application_prefix: str, *, keep: str = "") -> int:
+        """``pg_terminate_backend`` every session whose application_name has the prefix
+        (but ``keep``, this process's own); how many were cut."""
         rows = self.execute(
             "SELECT pg_terminate_backend(pid) FROM pg_stat_activity "
-            "WHERE application_name LIKE %s AND pid <> pg_backend_pid()",
+            "WHERE application_name LIKE %s AND application_name <> %s "
+            "AND pid <> pg_backend_pid()",
             application_prefix + "%",
+            keep,
         )
         return sum(1 for (ok,) in rows if ok)
 
