@@ -1,0 +1,40 @@
+# cops-sweep on Kubernetes: a coordinator Job that enqueues the spec once, then a worker Job
+# whose `parallelism` pods each run `cops-sweep worker` against the shared PostgreSQL storage
+# and the MLflow server (here the compose services' names; point them at yours).
+#
+# Credentials live in a Secret made from your .env, never in this file:
+#   kubectl create secret generic cops-credentials --from-env-file=.env
+#   kubectl apply -f services/k8s/coordinator-job.yaml
+#   kubectl wait --for=condition=complete job/cops-coordinator
+#   kubectl apply -f services/k8s/worker-job.yaml && kubectl logs -f job/cops-worker
+#
+# A pod that dies mid-trial (preemption, OOM) leaves its trial RUNNING; once its heartbeat is
+# stale another worker fails it and re-queues it, and the retry resumes from the checkpoint
+# folder on the shared `cops-runs` volume (ReadWriteMany).
+apiVersion: batch/v1
+kind: Job
+metadata:
+  name: cops-coordinator
+spec:
+  backoffLimit: 3
+  template:
+    spec:
+      restartPolicy: OnFailure
+      containers:
+        - name: coordinator
+          image: cops-worker:latest
+          command: ["cops-sweep", "run", "sweeps/ablation_contr.yaml", "--profile", "paper",
+                    "--workers", "0", "--no-progress"]
+          env:
+            - name: COPS_STORAGE
+              value: postgresql+psycopg://cops@postgres:5432/optuna
+            - name: PGPASSWORD
+              valueFrom: {secretKeyRef: {name: cops-credentials, key: COPS_DB_PASSWORD}}
+            - name: MLFLOW_TRACKING_URI
+              value: http://mlflow:5000
+            - name: MLFLOW_TRACKING_USERNAME
+              value: admin
+            - name: MLFLOW_TRACKING_PASSWORD
+              valueFrom: {secretKeyRef: {name: cops-credentials, key: MLFLOW_ADMIN_PASSWORD}}
+            - name: COPS_RUNS_DIR
+              value: /app/cops-runs

@@ -1,0 +1,54 @@
+# cops-sweep on Kubernetes: a coordinator Job that enqueues the spec once, then a worker Job
+# whose `parallelism` pods each run `cops-sweep worker` against the shared PostgreSQL storage
+# and the MLflow server (here the compose services' names; point them at yours).
+#
+# Credentials live in a Secret made from your .env, never in this file:
+#   kubectl create secret generic cops-credentials --from-env-file=.env
+#   kubectl apply -f services/k8s/coordinator-job.yaml
+#   kubectl wait --for=condition=complete job/cops-coordinator
+#   kubectl apply -f services/k8s/worker-job.yaml && kubectl logs -f job/cops-worker
+#
+# A pod that dies mid-trial (preemption, OOM) leaves its trial RUNNING; once its heartbeat is
+# stale another worker fails it and re-queues it, and the retry resumes from the checkpoint
+# folder on the shared `cops-runs` volume (ReadWriteMany).
+apiVersion: batch/v1
+kind: Job
+metadata:
+  name: cops-worker
+spec:
+  # Pods running at once; no `completions`: a work queue, done when the pods exit 0 (a worker
+  # exits once nothing is WAITING or RUNNING).
+  parallelism: 4
+  backoffLimit: 12
+  template:
+    spec:
+      restartPolicy: OnFailure
+      terminationGracePeriodSeconds: 120  # SIGTERM: the worker records its trial and re-queues it
+      containers:
+        - name: worker
+          image: cops-worker:latest
+          command: ["cops-sweep", "worker", "sweeps/ablation_contr.yaml", "--profile", "paper"]
+          env:
+            - name: COPS_STORAGE
+              value: postgresql+psycopg://cops@postgres:5432/optuna
+            - name: PGPASSWORD
+              valueFrom: {secretKeyRef: {name: cops-credentials, key: COPS_DB_PASSWORD}}
+            - name: MLFLOW_TRACKING_URI
+              value: http://mlflow:5000
+            - name: MLFLOW_TRACKING_USERNAME
+              value: admin
+            - name: MLFLOW_TRACKING_PASSWORD
+              valueFrom: {secretKeyRef: {name: cops-credentials, key: MLFLOW_ADMIN_PASSWORD}}
+            - name: COPS_RUNS_DIR
+              value: /app/cops-runs
+          resources:
+            limits:
+              nvidia.com/gpu: 1
+          volumeMounts:
+            - {name: data, mountPath: /app/data}
+            - {name: runs, mountPath: /app/cops-runs}
+      volumes:
+        - name: data  # the dataset at the spec's data.root (data/MS2 under /app)
+          persistentVolumeClaim: {claimName: cops-data}
+        - name: runs  # checkpoints keyed by cell and seed, shared so any pod resumes a retry
+          persistentVolumeClaim: {claimName: cops-runs}
