@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 
 import torch
 
 from benchmarks._machine import describe
 from cops.config import resolve_config
+from cops.networks import NetOutput
 from cops.train import CopsModule
 
 
@@ -52,24 +54,25 @@ def _variants(size: str) -> dict[str, list[str]]:
     }
 
 
-def _step_time(overrides: list[str], batch: dict[str, object], repeats: int) -> float:
-    torch.manual_seed(0)
+def _module(overrides: list[str]) -> CopsModule:
+    torch.manual_seed(0)  # the same initial weights for every variant
     cfg = resolve_config("paper", overrides=overrides)
     module = CopsModule(cfg)
-    both = cfg.loss.contrastive.enabled and cfg.loss.scale_invariant.enabled
-    if both:  # compute both terms in one step: weights (0.5, 0.5) instead of the schedule
+    if cfg.loss.contrastive.enabled and cfg.loss.scale_invariant.enabled:
+        # Both terms in one step, weights (0.5, 0.5), instead of the schedule's one per epoch.
         module.pseudo_weights = lambda epoch: (0.5, 0.5)  # type: ignore[method-assign]
-    opt = torch.optim.Adam(module.parameters(), lr=1e-4)
-    times = []
-    for i in range(repeats + 1):
-        t0 = time.perf_counter()
-        terms = module.compute_loss(batch, module.network(batch))
-        opt.zero_grad(set_to_none=True)
-        terms["loss"].backward()
-        opt.step()
-        if i > 0:  # the first step warms up allocators and caches
-            times.append(time.perf_counter() - t0)
-    return sorted(times)[len(times) // 2]
+    return module
+
+
+def _timed(fn: Callable[[], None]) -> tuple[float, float]:
+    """(wall s, process CPU s) of one call."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - w0, time.process_time() - c0
+
+
+def _median(values: list[float]) -> float:
+    return sorted(values)[len(values) // 2]
 
 
 def main() -> None:
@@ -80,17 +83,58 @@ def main() -> None:
     batch = _batch(2, 256, 640)
     print(f"machine: {describe()}")
     print(f"NLSPN ({args.size}), batch 2, 256x640, CPU; median of {args.repeats} steps")
-    # Interleave the variants so drifting machine load hits them all alike.
-    variants = _variants(args.size)
-    results: dict[str, list[float]] = {name: [] for name in variants}
-    for _ in range(2):
-        for name, overrides in variants.items():
-            results[name].append(_step_time(overrides, batch, max(args.repeats // 2, 2)))
-    base = min(results["L_base"])
-    print(f"{'loss':40s} {'s/step':>8s} {'ratio':>6s}")
-    for name, values in results.items():
-        t = min(values)
-        print(f"{name:40s} {t:8.3f} {t / base:6.3f}")
+
+    modules = {name: _module(o) for name, o in _variants(args.size).items()}
+    optims = {name: torch.optim.Adam(m.parameters(), lr=1e-4) for name, m in modules.items()}
+
+    def step(name: str) -> None:
+        module, opt = modules[name], optims[name]
+        terms = module.compute_loss(batch, module.network(batch))
+        opt.zero_grad(set_to_none=True)
+        terms["loss"].backward()
+        opt.step()
+
+    # 1. Whole optimiser steps, the variants interleaved step by step so that drifting load
+    #    hits them alike; the first round warms allocators and caches up and is dropped.
+    wall: dict[str, list[float]] = {name: [] for name in modules}
+    cpu: dict[str, list[float]] = {name: [] for name in modules}
+    names = list(modules)
+    for r in range(args.repeats + 1):
+        # Rotate the order each round: the step after the biggest one pays for the memory the
+        # allocator handed back, which must not always fall on the same variant.
+        for name in names[r % len(names) :] + names[: r % len(names)]:
+            w, c = _timed(lambda name=name: step(name))  # type: ignore[misc]
+            if r > 0:
+                wall[name].append(w)
+                cpu[name].append(c)
+    base_w, base_c = _median(wall["L_base"]), _median(cpu["L_base"])
+    print(f"{'whole step':40s} {'wall s':>8s} {'ratio':>6s} {'CPU s':>8s} {'ratio':>6s}")
+    for name in modules:
+        w, c = _median(wall[name]), _median(cpu[name])
+        print(f"{name:40s} {w:8.3f} {w / base_w:6.3f} {c:8.3f} {c / base_c:6.3f}")
+
+    # 2. The loss terms alone, forward and backward, on this network's real outputs (detached
+    #    leaves): the part of the step that COPS adds, measured without the network's noise.
+    with torch.no_grad():
+        out = modules["L_base"].network(batch)
+    depth = out.depth.detach().requires_grad_(True)
+    guidance = out.guidance.detach().requires_grad_(True)
+    leaf = NetOutput(depth=depth, guidance=guidance)
+
+    def loss_only(name: str) -> None:
+        modules[name].compute_loss(batch, leaf)["loss"].backward()
+
+    print(f"{'loss terms only (fwd+bwd)':40s} {'wall s':>8s} {'/ step':>6s}")
+    added: dict[str, float] = {}
+    for name in modules:
+        loss_only(name)  # warm-up
+        times = [_timed(lambda name=name: loss_only(name))[0] for _ in range(5)]  # type: ignore[misc]
+        added[name] = _median(times)
+    for name, t in added.items():
+        print(f"{name:40s} {t:8.3f} {(base_w + t - added['L_base']) / base_w:6.3f}")
+    print(
+        "'/ step' = (L_base step + this variant's loss terms - L_base's loss terms) / L_base step"
+    )
 
 
 if __name__ == "__main__":

@@ -469,4 +469,4 @@ def _process_tracking_uri_kept() -> Iterator[None]:
         if os.environ.get("MLFLOW_TRACKING_URI") != before:
             import mlflow
 
-            mlflow.set_tracking_uri(before)
+            mlflow.set_tracking_uri(before)  # type: ignore[arg-type]  # None unsets it
