@@ -35,6 +35,7 @@ LATEX_PREAMBLE = "\n".join(
         r"\usepackage{graphicx}",
         r"\usepackage{multirow}",
         r"\usepackage[table]{xcolor}",
+        r"\usepackage{amsmath}",
         r"\usepackage{amssymb}",
         r"\definecolor{Gray1}{gray}{0.85}",
     ]
@@ -418,7 +419,10 @@ def to_latex(table: Table, *, standalone: bool = False) -> str:
     lines.append(r"\end{tabular}")
     tabular = "\n".join(lines) + "\n"
     if not standalone:
-        needs = r"% needs: \usepackage{multirow} \usepackage[table]{xcolor} \usepackage{amssymb}"
+        needs = (
+            r"% needs: \usepackage{multirow} \usepackage[table]{xcolor} \usepackage{amsmath}"
+            r" \usepackage{amssymb}"
+        )
         return f"{needs} \\definecolor{{Gray1}}{{gray}}{{0.85}}\n{tabular}"
     caption = latex_escape(spec.caption) if spec.caption else ""
     return "\n".join(

@@ -156,4 +156,5 @@ def test_standalone_latex_compiles(tmp_path: Path) -> None:
             text=True,
             timeout=120,
         )
-        assert done.returncode == 0, done.stdout[-2000:]
+        errors = [line for line in done.stdout.splitlines() if line.startswith("!")]
+        assert done.returncode == 0, f"{name}: {errors or done.stdout[-2000:]}"
