@@ -177,13 +177,14 @@ class MlflowServer:
                 raise AssertionError(f"mlflow server did not come up:\n{tail}")
             time.sleep(0.5)
 
-    def stop(self) -> None:
+    def stop(self, *, kill: bool = False) -> None:
+        """SIGTERM (``kill``: SIGKILL, a crash) to the server's process group."""
         if self._proc is None:
             return
         with contextlib.suppress(ProcessLookupError):
-            os.killpg(self._proc.pid, signal.SIGTERM)
+            os.killpg(self._proc.pid, signal.SIGKILL if kill else signal.SIGTERM)
         try:
-            self._proc.wait(timeout=30)
+            self._proc.wait(timeout=5)
         except subprocess.TimeoutExpired:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(self._proc.pid, signal.SIGKILL)
@@ -233,7 +234,7 @@ def mlflow_server(
     try:
         yield server
     finally:
-        server.stop()
+        server.stop(kill=True)
 
 
 @dataclass

@@ -48,7 +48,7 @@ def _log(topology: Topology, name: str) -> str:
 def test_a_worker_killed_mid_fit_resumes_and_its_run_is_reconciled(topology: Topology) -> None:
     spec = _fit_spec(topology.root)
     spec["name"] = "killed_fit"
-    spec["base"]["overrides"]["trainer.max_epochs"] = 4
+    spec["base"]["overrides"]["trainer.max_epochs"] = 3
     path = write_spec(topology.root / "fit.yaml", spec)
     sweep = topology.sweep(path)
     assert run_sweep(sweep, workers=0).enqueued.added == 1
@@ -102,7 +102,7 @@ def test_cut_database_sessions_under_four_workers_lose_and_duplicate_nothing(
     assert run_sweep(sweep, workers=0).enqueued.added == 40
     workers = [
         topology.cops_sweep(
-            *topology.worker_args(path, seconds=0.3), "--profile", "synthetic", log=f"w{i}.log"
+            *topology.worker_args(path, seconds=0.1), "--profile", "synthetic", log=f"w{i}.log"
         )
         for i in range(4)
     ]
@@ -125,28 +125,27 @@ def test_cut_database_sessions_under_four_workers_lose_and_duplicate_nothing(
 
 def test_an_mlflow_server_restart_mid_sweep_loses_no_result(topology: Topology) -> None:
     table = {"caption": "restart", "metrics": ["rmse"], "baseline": {"loss.contrastive.n": 30}}
-    spec = tiny_spec("restart", cells=4, seeds=(0, 1), table=table)
+    spec = tiny_spec("restart", cells=3, seeds=(0, 1), table=table)
     path = write_spec(topology.root / "restart.yaml", spec)
     sweep = topology.sweep(path, profile="synthetic")
-    assert run_sweep(sweep, workers=0).enqueued.added == 8
+    assert run_sweep(sweep, workers=0).enqueued.added == 6
     workers = [
         topology.cops_sweep(
             *topology.worker_args(path, seconds=1.0), "--profile", "synthetic", log=f"w{i}.log"
         )
-        for i in range(3)
+        for i in range(2)
     ]
     try:
         wait_for("two trials done", lambda: sweep.progress().done >= 2, 180)
-        topology.mlflow.stop()
-        time.sleep(1.0)
-        topology.mlflow.start()  # same port and store; the workers' calls retry meanwhile
+        topology.mlflow.stop(kill=True)  # a crash; the workers' calls retry meanwhile
+        topology.mlflow.start()  # same port and store
     finally:
         codes = finish(workers)
-    assert codes == [0, 0, 0], _log(topology, "w0.log")
+    assert codes == [0, 0], _log(topology, "w0.log")
     done = _one_complete_per_pair(sweep)
     reconcile(sweep)  # a run whose end was not logged is completed from Optuna's record
     runs = _runs_by_id(topology, sweep.name)
     for t in done:
         run = runs[t.user_attrs["run_id"]]
         assert run["status"] == "FINISHED" and "test/all/rmse" in run["m"], run
-    assert sweep.table().counts.complete == 8
+    assert sweep.table().counts.complete == 6

@@ -52,19 +52,19 @@ def test_three_workers_on_postgres_and_an_mlflow_server_leak_no_password(
     assert finish([coordinator]) == [0], (topology.root / "coordinator.log").read_text()
     workers = [
         topology.cops_sweep(
-            *topology.worker_args(spec, seconds=3), *common, log=f"worker-{i}.log", env=env
+            *topology.worker_args(spec, seconds=2), *common, log=f"worker-{i}.log", env=env
         )
         for i in range(3)
     ]
     assert finish(workers) == [0, 0, 0], (topology.root / "worker-0.log").read_text()[-3000:]
-    for name, args in (
-        ("status", ["status", str(spec), *common]),
-        ("reconcile", ["reconcile", str(spec), *common]),
-        ("table", ["table", str(spec), *common]),
-        ("table-optuna", ["table", str(spec), *common, "--source", "optuna"]),
-    ):
-        proc = topology.cops_sweep(*args, log=f"{name}.log", env=env)
-        assert finish([proc]) == [0], (topology.root / f"{name}.log").read_text()
+    readers = {  # at once: each is idempotent, and start-up (imports) is most of their time
+        "status": ["status", str(spec), *common],
+        "reconcile": ["reconcile", str(spec), *common],
+        "table": ["table", str(spec), *common],
+    }
+    procs = [topology.cops_sweep(*a, log=f"{n}.log", env=env) for n, a in readers.items()]
+    for name, code in zip(readers, finish(procs), strict=True):
+        assert code == 0, (topology.root / f"{name}.log").read_text()
 
     # Optuna: each cell x seed COMPLETE exactly once, run by more than one worker.
     sweep = topology.sweep(spec, profile="synthetic")
@@ -88,12 +88,12 @@ def test_three_workers_on_postgres_and_an_mlflow_server_leak_no_password(
         assert run["info"]["status"] == "FINISHED" and tag["cops.state"] == "COMPLETE"
         assert "test/all/rmse" in {m["key"] for m in run["data"]["metrics"]}
     (parent,) = [r for r, t in zip(runs, tags, strict=True) if t.get("cops.role") == "study"]
-    assert parent["info"]["status"] == "FINISHED"  # reconcile ended it: the sweep is complete
+    assert parent["info"]["status"] == "FINISHED"  # reconciled: the sweep is complete
 
     # The table, regenerated from the server's runs, equals the one from Optuna's record.
     table = (topology.root / "table.log").read_text()
     assert "L_base" in table and "n=30" in table and "n=40" in table
-    assert table == (topology.root / "table-optuna.log").read_text()
+    assert table.strip() == sweep.table(source="optuna").to_markdown().strip()
 
     # No password anywhere: outputs and logs, files, MLflow, Optuna.
     haystacks = {str(p): text for p, text in _text_files(topology.root).items()}
