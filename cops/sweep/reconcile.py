@@ -135,15 +135,16 @@ def reconcile(
 def _reap(study: optuna.Study) -> int:
     import optuna
 
-    def running() -> set[int]:
-        states = (optuna.trial.TrialState.RUNNING,)
-        return {t.number for t in study.get_trials(deepcopy=False, states=states)}
+    def numbers(state: optuna.trial.TrialState) -> set[int]:
+        return {t.number for t in study.get_trials(deepcopy=False, states=(state,))}
 
-    before = retry_transient(running, what="reconcile")
+    state = optuna.trial.TrialState
+    before = retry_transient(lambda: numbers(state.RUNNING), what="reconcile")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         retry_transient(lambda: optuna.storages.fail_stale_trials(study), what="reconcile")
-    return len(before - retry_transient(running, what="reconcile"))
+    # RUNNING before, FAIL now (a trial that finished normally meanwhile is not counted).
+    return len(before & retry_transient(lambda: numbers(state.FAIL), what="reconcile"))
 
 
 def _reconcile_run(
