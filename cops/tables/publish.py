@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 from cops.config import ConfigError
 from cops.sweep import schema
+from cops.sweep.spec import DEFAULT_PROFILE
 from cops.tables.build import Table, build_table
 from cops.tables.sources import SOURCES, read_mlflow_runs, read_optuna_runs
 from cops.tables.spec import TableSpec, load_table_spec
@@ -40,7 +41,13 @@ def table_spec(sweep: Sweep) -> TableSpec:
     """The sweep spec's ``table:`` block, validated (ConfigError naming the field)."""
     if sweep.spec.table is None:
         raise ConfigError(f"{sweep.source}: table: the spec has no table: block to render")
-    return load_table_spec(sweep.spec.table, source=f"{sweep.source}: table")
+    spec = load_table_spec(sweep.spec.table, source=f"{sweep.source}: table")
+    profile = sweep.spec.profiles[sweep.profile]
+    if sweep.profile != DEFAULT_PROFILE and spec.caption:
+        # The caption describes the paper's setting; say what this profile really trained.
+        what = profile.description.rstrip(".") or "not the paper's setting"
+        spec = spec.model_copy(update={"caption": f"{spec.caption} [{sweep.profile}: {what}.]"})
+    return spec
 
 
 def check_table(sweep: Sweep) -> Table:

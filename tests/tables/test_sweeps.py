@@ -12,10 +12,9 @@ import pytest
 import yaml
 
 from cops.config import ConfigError
-from cops.sweep.spec import SpecError
 from cops.sweep.study import Sweep
 from cops.tables import build_table, load_table_spec
-from cops.tables.publish import check_table
+from cops.tables.publish import check_table, table_spec
 from tests.tables._helpers import PAPER_FILES, SWEEPS, paper_csv
 
 
@@ -23,12 +22,7 @@ from tests.tables._helpers import PAPER_FILES, SWEEPS, paper_csv
 @pytest.mark.parametrize("name", sorted(PAPER_FILES))
 def test_the_sweeps_cells_are_the_papers_rows(name: str, profile: str) -> None:
     path = SWEEPS / f"{name}.yaml"
-    try:
-        sweep = Sweep.load(path, profile=profile)
-    except SpecError as exc:
-        if "unknown network" not in str(exc):
-            raise
-        pytest.skip(f"a network of {name} is not registered yet: {exc}")
+    sweep = Sweep.load(path, profile=profile)
     spec = load_table_spec(sweep.spec.table, source=f"{path}: table")
     table = build_table(spec, sweep.cells(), None, seeds=sweep.seeds, compare_paper=True)
     entries = [e for row in table.rows for e in row.entries.values()]
@@ -37,6 +31,16 @@ def test_the_sweeps_cells_are_the_papers_rows(name: str, profile: str) -> None:
     per_csv_row = n_groups if spec.csv_layout == "wide" else 1
     assert len(table.rows) * n_groups // per_csv_row == len(paper_csv(name))
     assert table.counts.expected == len(sweep.cells()) * len(sweep.seeds)
+
+
+def test_a_non_paper_profile_says_what_it_trained_in_the_caption() -> None:
+    path = SWEEPS / "ablation_contr.yaml"
+    paper, synthetic = (table_spec(Sweep.load(path, profile=p)) for p in ("paper", "synthetic"))
+    assert paper.caption.endswith("(NLSPN ResNet-18, MS2 thermal).")
+    assert synthetic.caption.startswith(paper.caption)
+    assert synthetic.caption.endswith(
+        "[synthetic: the same grid on the synthetic MS2 set with tiny networks, minutes on a CPU.]"
+    )
 
 
 def test_check_table_names_a_misfit(tmp_path: Path) -> None:
