@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from cops.config import ConfigError
 from cops.sweep import schema
 from cops.sweep.schema import CellRef
+from cops.sweep.storage import mask_url
 
 if TYPE_CHECKING:
     import optuna
@@ -155,7 +156,9 @@ def _mlflow_api_rows(tracking_uri: str, study: str, *, page_size: int) -> list[d
     try:
         experiment = client.get_experiment_by_name(study)
     except MlflowException as exc:
-        raise ConfigError(f"tracking-uri: cannot read {tracking_uri!r} ({exc.message})") from None
+        masked = mask_url(tracking_uri)
+        reason = str(exc.message).replace(tracking_uri, masked)
+        raise ConfigError(f"tracking-uri: cannot read {masked!r} ({reason})") from None
     rows: list[dict[str, Any]] = []
     if experiment is None or experiment.lifecycle_stage != "active":
         return rows
