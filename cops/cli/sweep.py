@@ -8,6 +8,7 @@ or tracking URI exits 2 with one line and creates nothing.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -87,6 +88,16 @@ TrialSecondsOpt = Annotated[
 ]
 
 
+def _quiet_libraries() -> None:
+    """Keep Optuna's and MLflow's INFO lines ("A new study created in RDB", "Creating initial
+    MLflow database tables") out of the commands' output, which reports progress itself; their
+    warnings still show. ``MLFLOW_LOGGING_LEVEL`` set by the user wins, and workers inherit it."""
+    os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+
+
 def _sweep(
     spec: Path,
     profile: str | None,
@@ -97,6 +108,7 @@ def _sweep(
     grace_period: int | None = None,
     max_retry: int | None = None,
 ) -> Sweep:
+    _quiet_libraries()
     from cops.sweep import Sweep
     from cops.sweep.storage import (
         DEFAULT_GRACE_PERIOD,
