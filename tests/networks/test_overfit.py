@@ -22,7 +22,7 @@ def test_training_loss_halves_within_100_steps(name: str) -> None:
     net.train()
     batch = _batch(b=2, h=32, w=64, seed=7)
     opt = torch.optim.Adam(net.parameters(), lr=2e-3)
-    losses = []
+    losses: list[float] = []
     for _ in range(100):
         out = net(batch)
         loss = _l_gt(out.depth, batch["gt"])  # type: ignore[arg-type]
@@ -32,5 +32,10 @@ def test_training_loss_halves_within_100_steps(name: str) -> None:
         loss.backward()
         opt.step()
         losses.append(float(loss))
-    first, last = losses[0], min(losses[-10:])
-    assert last <= 0.5 * first, f"{name}: loss {first:.3f} -> {last:.3f}"
+        # Halved and staying there: five steps in a row at or below half the first loss. Stop
+        # there: the rest of the 100 steps would only cost time (BP-Net's are the slowest).
+        if len(losses) >= 5 and max(losses[-5:]) <= 0.5 * losses[0]:
+            break
+    first, recent = losses[0], max(losses[-5:])
+    assert recent <= 0.5 * first, f"{name}: loss {first:.3f} -> {recent:.3f} in 100 steps"
+    print(f"{name}: loss {first:.3f} -> {recent:.3f} (5-step max) after {len(losses)} steps")
