@@ -330,7 +330,7 @@ def write_panel(
     ]
     mae = float(error[valid].mean()) if valid.any() else float("nan")
     labels = [
-        f"image  {batch['frame'][0]}  ({batch['condition'][0]})",
+        f"image, {batch['condition'][0]}: {batch['frame'][0]}",  # a narrow tile cuts the end
         "sparse LiDAR input",
         "prediction",
         "ground truth (black = none)",
