@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import subprocess
 import sys
 from collections.abc import Iterator, Sequence
@@ -107,10 +108,18 @@ def cli_args(root: Path, *, heartbeat: bool = True) -> list[str]:
     return [*stores, "--heartbeat-interval", str(HEARTBEAT), "--grace-period", str(GRACE)]
 
 
+def _sigint_as_in_a_terminal() -> None:
+    # Run from a background job without job control (`cmd &` in a script, as CI may be), the
+    # tests inherit SIGINT ignored, and so would the command, where Python then installs no
+    # KeyboardInterrupt handler. A terminal's Ctrl-C reaches a process that has one.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def cops_sweep(*args: str, cwd: Path, **popen: Any) -> subprocess.Popen[bytes]:
     """Start ``cops-sweep ARGS`` as its own process (stdout+stderr to a log under ``cwd``)."""
     cmd = [sys.executable, "-c", "from cops.cli import main; main()", *args]
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1"}
     for var in ("COPS_STORAGE", "MLFLOW_TRACKING_URI", "COPS_RUNS_DIR"):
         env.pop(var, None)
+    popen.setdefault("preexec_fn", _sigint_as_in_a_terminal)
     return subprocess.Popen(cmd, cwd=cwd, env=env, **popen)
