@@ -2,29 +2,15 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from cops.cli import main
 from cops.data import DataError, build_dataset
 from cops.data.check import check_dataset
-
-
-def cli(*args: str) -> int:
-    """Run ``cops-sweep`` in-process; the exit code."""
-    argv = sys.argv
-    sys.argv = ["cops-sweep", *args]
-    try:
-        main()
-    except SystemExit as exc:
-        return int(exc.code or 0)
-    finally:
-        sys.argv = argv
-    return 0
+from tests.cli import run_cli
 
 
 def _one_line_error(capsys: pytest.CaptureFixture[str], *needles: str) -> None:
@@ -45,9 +31,9 @@ def test_synth_then_check_round_trip(
 ) -> None:
     out = tmp_path / preset
     args = ["--preset", preset, "--frames", "20", "--size", "32x48", "--seed", "5"]
-    assert cli("data", "synth", str(out), *args) == 0
+    assert run_cli("data", "synth", str(out), *args) == 0
     capsys.readouterr()
-    assert cli("data", "check", str(out), "--dataset", preset) == 0
+    assert run_cli("data", "check", str(out), "--dataset", preset) == 0
     text = capsys.readouterr().out
     assert "ok:" in text and "pseudo[synthetic]" in text
     reports = {r.split: r for r in check_dataset(preset, out)}
@@ -55,7 +41,7 @@ def test_synth_then_check_round_trip(
     shared = {"val"} if preset == "vivid" else set()  # ViViD's val reuses test sequences
     assert sum(r.frames for s, r in reports.items() if s not in shared) == 20
     assert all(r.pseudo["synthetic"] == r.frames for r in reports.values())
-    assert cli("data", "check", str(out), "--dataset", preset, "--modality", "rgb") == 0
+    assert run_cli("data", "check", str(out), "--dataset", preset, "--modality", "rgb") == 0
 
 
 def test_missing_file_is_named_with_its_split(
@@ -64,7 +50,7 @@ def test_missing_file_is_named_with_its_split(
     seq, stem = _first(ms2_copy)
     victim = ms2_copy / "proj_depth" / seq / "thr" / "depth_filtered" / f"{stem}.png"
     victim.unlink()
-    assert cli("data", "check", str(ms2_copy)) == 2
+    assert run_cli("data", "check", str(ms2_copy)) == 2
     _one_line_error(capsys, str(victim), "missing", f"frame {seq}/{stem} of split test_day")
 
 
@@ -72,7 +58,7 @@ def test_wrong_bit_depth(ms2_copy: Path, capsys: pytest.CaptureFixture[str]) -> 
     seq, stem = _first(ms2_copy)
     victim = ms2_copy / "proj_depth" / seq / "thr" / "depth" / f"{stem}.png"
     cv2.imwrite(str(victim), np.zeros((64, 160), np.uint8))
-    assert cli("data", "check", str(ms2_copy)) == 2
+    assert run_cli("data", "check", str(ms2_copy)) == 2
     _one_line_error(capsys, str(victim), "expected a 1-channel uint16 depth PNG", "got uint8")
 
 
@@ -98,7 +84,7 @@ def test_wrong_shape(ms2_copy: Path, capsys: pytest.CaptureFixture[str]) -> None
     seq, stem = _first(ms2_copy, "test_night")
     victim = ms2_copy / "proj_depth" / seq / "thr" / "depth_dense" / f"{stem}.png"
     cv2.imwrite(str(victim), np.zeros((32, 80), np.uint16))
-    assert cli("data", "check", str(ms2_copy)) == 2
+    assert run_cli("data", "check", str(ms2_copy)) == 2
     _one_line_error(capsys, str(victim), "expected shape 64x160", "got 32x80")
 
 
@@ -106,7 +92,7 @@ def test_unreadable_png(ms2_copy: Path, capsys: pytest.CaptureFixture[str]) -> N
     seq, stem = _first(ms2_copy, "test_rainy")
     victim = ms2_copy / "sync_data" / seq / "thr" / "img_left" / f"{stem}.png"
     victim.write_bytes(b"\x89PNG\r\n\x1a\n" + b"garbage" * 10)
-    assert cli("data", "check", str(ms2_copy)) == 2
+    assert run_cli("data", "check", str(ms2_copy)) == 2
     _one_line_error(capsys, str(victim), "unreadable PNG")
 
 
@@ -115,7 +101,7 @@ def test_missing_split_list_and_sequence(
 ) -> None:
     seq, _ = _first(ms2_copy, "val")
     (ms2_copy / "sync_data" / seq / "thr" / "img_left").rename(ms2_copy / "moved")
-    assert cli("data", "check", str(ms2_copy)) == 2
+    assert run_cli("data", "check", str(ms2_copy)) == 2
     _one_line_error(capsys, f"sync_data/{seq}/thr/img_left: missing", "val_list.txt")
     (ms2_copy / "test_rainy_list.txt").unlink()
     with pytest.raises(
@@ -154,7 +140,7 @@ def test_vivid_bad_files(vivid_copy: Path) -> None:
 
 
 def test_check_of_a_missing_root(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert cli("data", "check", str(tmp_path / "nowhere"), "--dataset", "vivid") == 2
+    assert run_cli("data", "check", str(tmp_path / "nowhere"), "--dataset", "vivid") == 2
     _one_line_error(capsys, "nowhere: not a folder")
-    assert cli("data", "check", str(tmp_path), "--dataset", "kitti") == 2
+    assert run_cli("data", "check", str(tmp_path), "--dataset", "kitti") == 2
     _one_line_error(capsys, "--dataset: unknown dataset 'kitti'")

@@ -2,27 +2,12 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
 
-from cops.cli import main
+from tests.cli import cli_output
 from tests.sweep.conftest import SWEEPS, cli_args, tiny_spec, write_spec
-
-
-def _cli(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    old = sys.argv
-    sys.argv = ["cops-sweep", *args]
-    try:
-        main()
-        code = 0
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    finally:
-        sys.argv = old
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def _files(root: Path) -> set[Path]:
@@ -74,7 +59,7 @@ def test_bad_spec_exits_2_names_the_field_and_creates_nothing(
         args += cli_args(workdir, heartbeat=command != "status")
     if command == "run":
         args += ["--workers", "2", "--objective", "trivial"]
-    code, _, err = _cli(args, capsys)
+    code, _, err = cli_output(args, capsys)
     assert code == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), err
@@ -89,7 +74,7 @@ def test_unknown_profile_exits_2_and_creates_nothing(
 ) -> None:
     path = write_spec(workdir / "ok.yaml", tiny_spec())
     for command in ("validate", "run"):
-        code, _, err = _cli([command, str(path), "--profile", "nightly"], capsys)
+        code, _, err = cli_output([command, str(path), "--profile", "nightly"], capsys)
         assert code == 2
         assert "profile: unknown profile 'nightly'" in err
     assert _files(workdir) == {Path("ok.yaml")}
@@ -97,18 +82,18 @@ def test_unknown_profile_exits_2_and_creates_nothing(
 
 def test_bad_storage_url_exits_2(workdir: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = write_spec(workdir / "ok.yaml", tiny_spec())
-    code, _, err = _cli(
+    code, _, err = cli_output(
         ["run", str(path), "--storage", "redis://u:secret@host/0", "--objective", "trivial"], capsys
     )
     assert code == 2
     assert err.startswith("error: storage:") and "secret" not in err
-    code, _, err = _cli(["run", str(path), "--objective", "nope"], capsys)
+    code, _, err = cli_output(["run", str(path), "--objective", "nope"], capsys)
     assert code == 2 and "--objective: unknown objective 'nope'" in err
     assert _files(workdir) == {Path("ok.yaml")}
 
 
 def test_validate_prints_every_profile(workdir: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, err = _cli(["validate", str(SWEEPS / "ablation_contr.yaml")], capsys)
+    code, out, err = cli_output(["validate", str(SWEEPS / "ablation_contr.yaml")], capsys)
     assert code == 0, err
     assert "ablation_contr (grid)" in out
     assert "paper (8 trials: 8 cells x 1 seed)" in out and "synthetic (8 trials" in out
@@ -119,9 +104,11 @@ def test_status_and_studies_on_an_empty_store_create_nothing(
     workdir: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     path = write_spec(workdir / "ok.yaml", tiny_spec())
-    code, out, _ = _cli(["status", str(path), *cli_args(workdir, heartbeat=False)], capsys)
+    code, out, _ = cli_output(["status", str(path), *cli_args(workdir, heartbeat=False)], capsys)
     assert code == 0 and "tiny@paper" in out and "0/3 done" in out
-    code, out, _ = _cli(["studies", "--storage", f"sqlite:///{workdir / 'optuna.db'}"], capsys)
+    code, out, _ = cli_output(
+        ["studies", "--storage", f"sqlite:///{workdir / 'optuna.db'}"], capsys
+    )
     assert code == 0 and "no studies" in out
     assert _files(workdir) == {Path("ok.yaml")}
 
@@ -129,6 +116,6 @@ def test_status_and_studies_on_an_empty_store_create_nothing(
 def test_demo_outside_the_repository_exits_2(
     workdir: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    code, _, err = _cli(["demo"], capsys)
+    code, _, err = cli_output(["demo"], capsys)
     assert code == 2 and "demo: sweeps/ablation_contr.yaml not found" in err
     assert _files(workdir) == set()

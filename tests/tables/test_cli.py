@@ -8,14 +8,13 @@ per cell and seed), then the commands read it back from either store.
 from __future__ import annotations
 
 import shutil
-import sys
 from pathlib import Path
 
 import pytest
 
-from cops.cli import main
 from cops.sweep import Sweep, run_worker, trivial_objective
 from cops.tables.publish import publish_tables
+from tests.cli import cli_output
 from tests.tables._helpers import SWEEPS
 from tests.tables.test_latex import check_tabular
 
@@ -33,22 +32,8 @@ def runs_dir(_mlflow_template: Path, tmp_path_factory: pytest.TempPathFactory) -
     return root
 
 
-def _cli(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    old = sys.argv
-    sys.argv = ["cops-sweep", *args]
-    try:
-        main()
-        code = 0
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    finally:
-        sys.argv = old
-    out = capsys.readouterr()
-    return code, out.out, out.err
-
-
 def _table(runs_dir: Path, capsys: pytest.CaptureFixture[str], *extra: str) -> str:
-    code, out, err = _cli(
+    code, out, err = cli_output(
         ["table", SPEC, "--profile", "synthetic", "--runs-dir", str(runs_dir), *extra], capsys
     )
     assert code == 0, err
@@ -117,7 +102,7 @@ def test_plot_writes_and_logs_the_pngs(
 ) -> None:
     from mlflow.tracking import MlflowClient
 
-    code, out, err = _cli(
+    code, out, err = cli_output(
         [
             "plot",
             SPEC,
@@ -172,7 +157,7 @@ def test_publish_tables_writes_and_logs_everything(runs_dir: Path, tmp_path: Pat
 def test_usage_errors_exit_2_with_one_line(
     runs_dir: Path, capsys: pytest.CaptureFixture[str], args: list[str], message: str
 ) -> None:
-    code, out, err = _cli(["table", SPEC, "--runs-dir", str(runs_dir), *args], capsys)
+    code, out, err = cli_output(["table", SPEC, "--runs-dir", str(runs_dir), *args], capsys)
     assert code == 2 and out == ""
     assert err.startswith(message) and err.count("\n") == 1
 
@@ -182,10 +167,12 @@ def test_missing_stores_and_specs_without_a_table(
 ) -> None:
     empty = tmp_path / "empty"
     for source, option in (("mlflow", "tracking-uri"), ("optuna", "storage")):
-        code, _, err = _cli(["table", SPEC, "--runs-dir", str(empty), "--source", source], capsys)
+        code, _, err = cli_output(
+            ["table", SPEC, "--runs-dir", str(empty), "--source", source], capsys
+        )
         assert code == 2 and err.startswith(f"error: {option}: no ")
         assert "; run the sweep first" in err
     assert not empty.exists()  # reading created nothing
     search = str(SWEEPS / "search_cops.yaml")
-    code, _, err = _cli(["table", search, "--runs-dir", str(empty)], capsys)
+    code, _, err = cli_output(["table", search, "--runs-dir", str(empty)], capsys)
     assert code == 2 and "has no table: block" in err, err
