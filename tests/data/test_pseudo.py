@@ -17,7 +17,8 @@ from cops.data.pseudo import (
     default_model_id,
     precompute,
 )
-from tests.data.test_check import _one_line_error, cli
+from tests.cli import run_cli
+from tests.data.test_check import _one_line_error
 
 
 def _tiny_model(path: Path, **overrides: object) -> Path:
@@ -125,7 +126,7 @@ def test_cli_precomputes_with_the_tiny_model(
 ) -> None:
     monkeypatch.delenv("COPS_PSEUDO_MODEL", raising=False)
     args = ["--dataset", "vivid", "--model", str(tiny_dir), "--input-size", "32"]
-    assert cli("pseudo-depth", str(vivid_copy), *args) == 0
+    assert run_cli("pseudo-depth", str(vivid_copy), *args) == 0
     cache = vivid_copy / "pseudo_depth" / "depth-anything-v2-metric-tiny"
     thermal = sorted(p for p in vivid_copy.glob("*/Thermal/*.png"))
     cached = sorted(cache.glob("*/thermal/*.png"))
@@ -134,5 +135,5 @@ def test_cli_precomputes_with_the_tiny_model(
     depth = read_depth_png(cache_path(cache, f"{seq}/{stem}", "thermal"), shape=(64, 160))
     assert (depth > 0).all() and depth.max() <= 80.0
     assert "computed" in capsys.readouterr().out
-    assert cli("pseudo-depth", str(vivid_copy), "--dataset", "vivid") == 2
+    assert run_cli("pseudo-depth", str(vivid_copy), "--dataset", "vivid") == 2
     _one_line_error(capsys, "--model", "huggingface-cli download")

@@ -9,13 +9,14 @@ import numpy as np
 import pytest
 
 from cops.data.show import render_panel
-from tests.data.test_check import _one_line_error, cli
+from tests.cli import run_cli
+from tests.data.test_check import _one_line_error
 
 
 def test_panel_has_five_labelled_tiles(ms2_root: Path, tmp_path: Path) -> None:
     out = tmp_path / "panel.png"
     args = ["--split", "test_night", "--index", "0", "--out", str(out)]
-    assert cli("data", "show", str(ms2_root), "--dataset", "ms2", *args) == 0
+    assert run_cli("data", "show", str(ms2_root), "--dataset", "ms2", *args) == 0
     panel = cv2.imread(str(out))
     assert panel is not None and panel.ndim == 3
     # 64x160 frames are shown 3x: five 192-high tiles (RGB is wider) plus strips.
@@ -35,5 +36,5 @@ def test_panel_without_a_cache_says_so(vivid_root: Path, tmp_path: Path) -> None
 
 
 def test_index_out_of_range(ms2_root: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert cli("data", "show", str(ms2_root), "--split", "test_day", "--index", "99") == 2
+    assert run_cli("data", "show", str(ms2_root), "--split", "test_day", "--index", "99") == 2
     _one_line_error(capsys, "index 99", "test_day", "samples")

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from cops.sweep.objectives import read_checkpoint_epoch
-from tests.sweep.test_cli import _cli
+from tests.cli import cli_output
 
 PACKAGE = Path(__file__).resolve().parents[2] / "cops"
 
@@ -25,7 +25,7 @@ def test_a_spec_with_a_python_tag_is_refused_and_runs_nothing(
     spec = tmp_path / "evil.yaml"
     spec.write_text(f'name: !!python/object/apply:os.system ["touch {marker}"]\nseeds: [0]\n')
     for command in (["validate", str(spec)], ["run", str(spec), "--workers", "0"]):
-        code, out, err = _cli(command, capsys)
+        code, out, err = cli_output(command, capsys)
         lines = err.strip().splitlines()
         assert code == 2 and len(lines) == 1 and lines[0].startswith("error: "), err
         assert str(spec) in lines[0] and "YAML" in lines[0] and not out

@@ -10,8 +10,9 @@ from mlflow.tracking import MlflowClient
 
 from cops.config import ConfigError
 from cops.sweep import Sweep
+from tests.cli import cli_output
 from tests.sweep.conftest import cli_args, sweep_options, tiny_spec, write_spec
-from tests.sweep.test_cli import _cli, _files
+from tests.sweep.test_cli import _files
 
 TABLE = {"caption": "tiny", "metrics": ["rmse", "mae"], "baseline": {"loss.contrastive.n": 30}}
 
@@ -24,13 +25,13 @@ def test_validate_rejects_a_bad_table_block_in_one_line(
         ({**TABLE, "baseline": {"loss.contrastive.n": 999}}, "baseline"),
     ):
         path = write_spec(workdir / "bad.yaml", tiny_spec(table=table))
-        code, _, err = _cli(["validate", str(path)], capsys)
+        code, _, err = cli_output(["validate", str(path)], capsys)
         lines = err.strip().splitlines()
         assert code == 2 and len(lines) == 1 and lines[0].startswith("error: "), err
         assert needle in lines[0] and "table" in lines[0] and str(path) in lines[0]
     assert _files(workdir) == {Path("bad.yaml")}
     ok = write_spec(workdir / "ok.yaml", tiny_spec(table=TABLE))
-    code, out, err = _cli(["validate", str(ok)], capsys)
+    code, out, err = cli_output(["validate", str(ok)], capsys)
     assert code == 0 and out.startswith("ok "), err
 
 
@@ -39,11 +40,11 @@ def test_run_publishes_the_table_when_the_sweep_completes(
 ) -> None:
     path = write_spec(stores / "grid.yaml", tiny_spec(cells=3, table=TABLE))
     args = ["--profile", "synthetic", *cli_args(stores), "--objective", "trivial", "--no-progress"]
-    code, out, err = _cli(["run", str(path), "--workers", "0", *args], capsys)
+    code, out, err = cli_output(["run", str(path), "--workers", "0", *args], capsys)
     assert code == 0, err
     assert not (stores / "runs" / "tables").exists()  # only enqueued: nothing to publish
 
-    code, out, err = _cli(["run", str(path), "--workers", "2", *args], capsys)
+    code, out, err = cli_output(["run", str(path), "--workers", "2", *args], capsys)
     assert code == 0, err
     folder = stores / "runs" / "tables" / "tiny@synthetic"
     assert {p.name for p in folder.glob("tiny.*")} == {"tiny.md", "tiny.tex", "tiny.csv"}
