@@ -179,9 +179,9 @@ def _reconcile_run(
     metrics = trial.user_attrs.get("metrics") or {}
     cell, seed = trial.user_attrs.get("cell"), trial.user_attrs.get("seed")
     folder = sweep.ckpt_dir(cell, seed) if cell is not None and seed is not None else None
-    tags: dict[str, Any] = {"cops.reconciled": "1"}
+    tags: dict[str, Any] = {schema.TAG_RECONCILED: "1"}
     if "fit_seconds" in trial.user_attrs:
-        tags["cops.fit_seconds"] = f"{float(trial.user_attrs['fit_seconds']):.3f}"
+        tags[schema.TAG_FIT_SECONDS] = f"{float(trial.user_attrs['fit_seconds']):.3f}"
     if folder is not None and not folder.is_dir():
         folder = None  # reconciled from another host than the worker's
     tracker.finish_trial(

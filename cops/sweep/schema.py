@@ -32,6 +32,10 @@ TAG_PROFILE = "cops.profile"
 TAG_GIT_SHA = "cops.git_sha"
 TAG_CONFIG_HASH = "cops.config_hash"  # hash of the full resolved config, seed included
 TAG_ROLE = "cops.role"  # "study" on the parent run, "trial" on children
+TAG_ERROR = "cops.error"  # a failed trial's error, one line, truncated to the tag limit
+TAG_FIT_SECONDS = "cops.fit_seconds"  # seconds inside the objective
+TAG_RESUME_EPOCH = "cops.resume_epoch"  # the epoch a retry resumed after
+TAG_RECONCILED = "cops.reconciled"  # "1": the run was ended by reconcile, not its worker
 
 # Columns of a results frame.
 COL_STUDY = "study"

@@ -374,7 +374,7 @@ class Tracker:
         tag_items = [RunTag(schema.TAG_STATE, state)]
         tag_items += [RunTag(k, str(v)) for k, v in (tags or {}).items()]
         if error:
-            tag_items.append(RunTag("cops.error", error[:_TAG_LIMIT]))
+            tag_items.append(RunTag(schema.TAG_ERROR, error[:_TAG_LIMIT]))
         client.log_batch(run_id, metrics=metric_items[:_METRIC_BATCH], tags=tag_items)
         for i in range(_METRIC_BATCH, len(metric_items), _METRIC_BATCH):
             client.log_batch(run_id, metrics=metric_items[i : i + _METRIC_BATCH])
@@ -403,7 +403,7 @@ class Tracker:
 
         tags = [RunTag(schema.TAG_STATE, state)]
         if error:
-            tags.append(RunTag("cops.error", error[:_TAG_LIMIT]))
+            tags.append(RunTag(schema.TAG_ERROR, error[:_TAG_LIMIT]))
         self.client.log_batch(run_id, tags=tags)
         self.client.set_terminated(run_id, status=status)
 

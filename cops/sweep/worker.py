@@ -317,7 +317,7 @@ def _run_trial(
                     schema.TAG_SEED: setup.seed,
                     schema.TAG_TRIAL: number,
                     schema.TAG_CONFIG_HASH: _hash(setup),
-                    **({} if resume is None else {"cops.resume_epoch": resume}),
+                    **({} if resume is None else {schema.TAG_RESUME_EPOCH: resume}),
                 },
                 params=flatten(setup.config),
             )
@@ -386,7 +386,7 @@ def _run_trial(
                 artifacts=sweep.ckpt_dir(setup.cell_id, setup.seed),
                 error=error if state == TrialState.FAIL else None,
                 traceback_text=trace,
-                tags={"cops.fit_seconds": f"{fit_seconds:.3f}"},
+                tags={schema.TAG_FIT_SECONDS: f"{fit_seconds:.3f}"},
             )
         except Exception as exc:  # tracking is best effort; the Optuna record is the truth
             warnings.warn(f"trial {number}: MLflow: {_one_line(exc)}", stacklevel=1)

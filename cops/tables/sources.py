@@ -265,7 +265,7 @@ def _mlflow_row(
         schema.COL_SEED: _int(tags.get(schema.TAG_SEED)),
         schema.COL_CONFIG_HASH: tags.get(schema.TAG_CONFIG_HASH),
         schema.COL_RUN_ID: run_id,
-        schema.COL_ERROR: tags.get("cops.error"),
+        schema.COL_ERROR: tags.get(schema.TAG_ERROR),
     }
     row.update(metrics)
     return row
