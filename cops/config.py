@@ -85,6 +85,14 @@ class DataConfig(Frozen):
     pseudo_model: str = "depth-anything-v2-metric-outdoor-large"
     thermal_clip: Literal["image", "group"] = "image"
     thermal_rearrange: bool = False
+    rgb_norm: Literal["official", "imagenet"] = Field(
+        "official", description="RGB mean/std: official 0.45/0.225 (SupDepth4Thermal) or ImageNet"
+    )
+    eval_resolution: Literal["gt", "image"] = Field(
+        "gt",
+        description="metrics at the GT's stored resolution (the prediction upsampled, as the "
+        "official evaluations) or on the image grid (the GT resampled)",
+    )
     batch_size: int = Field(12, ge=1)
     eval_batch_size: int = Field(1, ge=1)
     num_workers: int = Field(4, ge=0)
@@ -103,6 +111,12 @@ class NetworkConfig(Frozen):
         default_factory=dict, description="keyword options of the network's builder"
     )
     proj_dim: int = Field(64, ge=1, description="output channels of COPS's projection head")
+    test_flip: bool | None = Field(
+        None,
+        description="test-time flip augmentation: average the prediction with the "
+        "mirrored-back prediction of the mirrored input (cops.networks.testtime); null = as "
+        "the network's official test code (on for GuideNet, off for the others)",
+    )
 
     @field_validator("name")
     @classmethod
@@ -179,7 +193,14 @@ class TrainerConfig(Frozen):
     max_epochs: int = Field(40, ge=1)
     accelerator: str = "auto"
     devices: int | str = "auto"
-    precision: str = "32-true"
+    # "ddp": one process per device, started by cops (forked, so it works inside a sweep
+    # worker as well as from `cops-sweep train`); "auto" is Lightning's choice on one device.
+    strategy: Literal["auto", "ddp"] = "auto"
+    # Mixed precision ("bf16-mixed", "16-mixed"): the losses and metrics compute their
+    # delicate parts in float32 (cops.losses, cops.metrics).
+    precision: Literal["32-true", "32", "bf16-mixed", "16-mixed"] = "32-true"
+    # NHWC memory format for the network and its image inputs, on CUDA only (a no-op on CPU).
+    channels_last: bool = False
     gradient_clip_val: float | None = Field(None, gt=0)
     limit_train_batches: int | float | None = None
     limit_val_batches: int | float | None = None
@@ -208,8 +229,41 @@ def needs_pseudo(cfg: TrainConfig) -> bool:
 # presets
 # ---------------------------------------------------------------------------------------------
 
+#: The networks whose official code starts from ImageNet weights, and the ResNet their encoder
+#: takes at paper size (CSPN's official ResNet-50 is our ResNet-34 backbone; docs/networks.md).
+PAPER_PRETRAINED: dict[str, str] = {
+    "nlspn": "resnet34",
+    "dyspn": "resnet34",
+    "completionformer": "resnet34",
+    "cspn": "resnet34",
+}
+
+#: Where the paper preset looks for the ImageNet files, expanded when the network is built.
+PRETRAINED_DIR_VAR = "COPS_PRETRAINED_DIR"
+
+
+def _paper_pretrained(tree: dict[str, Any]) -> dict[str, Any]:
+    """The paper preset trains as the authors do: a network of ``PAPER_PRETRAINED`` at paper
+    size gets ``network.options.pretrained: ${COPS_PRETRAINED_DIR}/<resnet>.pth`` (the
+    ``backbone`` option's ResNet when given) unless the options name one; ``null`` there trains
+    from scratch. The variable stays unexpanded in the config, so a trial's identity does not
+    depend on the machine; the preflight and the builder expand it, and refuse a missing file."""
+    network = tree.get("network")
+    network = network if isinstance(network, dict) else {}
+    name = network.get("name", NetworkConfig.model_fields["name"].default)
+    size = network.get("size", NetworkConfig.model_fields["size"].default)
+    options = network.get("options")
+    options = options if isinstance(options, dict) else {}
+    if name not in PAPER_PRETRAINED or size != "paper" or "pretrained" in options:
+        return tree
+    arch = options.get("backbone") or PAPER_PRETRAINED[name]
+    path = f"${{{PRETRAINED_DIR_VAR}}}/{arch}.pth"
+    return apply_overrides(tree, {"network.options.pretrained": path})
+
+
 #: Named starting points. A config file names one (``preset: synthetic``) and lists only the
-#: differences. Values are nested dicts of TrainConfig fields.
+#: differences. Values are nested dicts of TrainConfig fields. ``paper`` also names the
+#: ImageNet file of the networks that start from one (``_paper_pretrained``).
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's setting (docs/method.md §8): MS2 thermal, NLSPN ResNet-34, batch 12,
     # 40 epochs, 640x256 training crops, the full COPS loss.
@@ -302,6 +356,8 @@ def resolve_config(
     if not isinstance(overrides, Mapping):
         overrides = dict(parse_override(o) for o in overrides)
     merged = apply_overrides(merged, overrides)
+    if preset == "paper":
+        merged = _paper_pretrained(merged)
     try:
         return TrainConfig.model_validate(merged)
     except ValidationError as exc:

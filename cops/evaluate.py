@@ -49,8 +49,8 @@ from cops.data.batch import Batch, valid_mask
 from cops.data.registry import DATASET_INFO, build_dataset
 from cops.data.synth import ensure_synthetic
 from cops.errors import ConfigError, DataError
-from cops.metrics import MetricAccumulator, per_image_metrics
-from cops.networks import DepthNetwork
+from cops.metrics import MetricAccumulator, per_image_metrics, to_gt_resolution
+from cops.networks import DepthNetwork, predict_depth
 from cops.train import write_panel
 
 __all__ = ["GT_KINDS", "EvalResult", "ImageRow", "evaluate"]
@@ -60,7 +60,7 @@ GT_KINDS: tuple[str, ...] = ("semi-dense", "dense")
 #: Columns of the per-image CSV, in order.
 ROW_FIELDS: tuple[str, ...] = ("frame", "split", "condition", *schema.METRIC_NAMES, "valid_pixels")
 
-_TENSOR_KEYS = ("image", "sparse", "gt", "K", "gt_dense")
+_TENSOR_KEYS = ("image", "sparse", "gt", "K", "gt_dense", "gt_native")
 
 
 @dataclass(frozen=True)
@@ -280,6 +280,7 @@ def evaluate(
     panels_dir: str | Path | None = None,
     panels_per_condition: int = 3,
     num_workers: int = 0,
+    flip: bool | None = None,
 ) -> EvalResult:
     """Evaluate ``network`` (trained with ``cfg``) and return every metric and per-image row.
 
@@ -302,6 +303,9 @@ def evaluate(
             (image | sparse | prediction | GT | error) of the first ``panels_per_condition``
             images of each split.
         num_workers: DataLoader workers.
+        flip: test-time flip augmentation (``cops.networks.predict_depth``); default the
+            config's ``network.test_flip``, what training's test loop used (None there: the
+            network's official test setting).
 
     Raises:
         ConfigError: what is asked does not fit the network, or the data has no dense GT.
@@ -333,6 +337,8 @@ def evaluate(
             seed=cfg.seed,
             thermal_clip=cfg.data.thermal_clip,
             thermal_rearrange=cfg.data.thermal_rearrange,
+            rgb_norm=cfg.data.rgb_norm,
+            eval_resolution=cfg.data.eval_resolution,
         )
         for split in plan.splits
     ]
@@ -346,6 +352,7 @@ def evaluate(
                 )
     dev = torch.device(device)
     network = network.to(dev).eval()
+    flip = cfg.network.test_flip if flip is None else flip
     accs: dict[str, MetricAccumulator] = {}
     rows: list[ImageRow] = []
     panels: list[Path] = []
@@ -365,11 +372,17 @@ def evaluate(
                         f"{plan.root}: frame {batch['frame'][0]} of split {split} has no "
                         "dense ground truth"
                     )
-                target = batch["gt_dense"] if dense else batch["gt"]
-                pred = network(batch).depth
+                # The semi-dense GT as stored (ViViD's unresized depth): the prediction is
+                # upsampled to it (docs/datasets.md §6).
+                native = batch.get("gt_native", batch["gt"])
+                target = batch["gt_dense"] if dense else native
+                pred = predict_depth(network, batch, flip=flip)
                 acc.update(pred, target)
                 values, _ = per_image_metrics(
-                    pred, target, max_depth=plan.max_depth, inverse_scale=plan.inverse_scale
+                    to_gt_resolution(pred, target),
+                    target,
+                    max_depth=plan.max_depth,
+                    inverse_scale=plan.inverse_scale,
                 )
                 mask = valid_mask(target) & (target <= plan.max_depth)
                 counts = mask.flatten(1).sum(1).tolist()
@@ -390,7 +403,7 @@ def evaluate(
                     if panel_root is not None and drawn < panels_per_condition:
                         drawn += 1
                         path = panel_root / key / f"{frame.replace('/', '_')}.png"
-                        one = _one(batch, i, target)
+                        one = _one(batch, i, batch["gt_dense"] if dense else batch["gt"])
                         write_panel(path, one, pred[i : i + 1], max_depth=plan.max_depth)
                         panels.append(path)
     metrics = _results(accs, suffix="/dense" if dense else "")

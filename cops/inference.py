@@ -74,7 +74,9 @@ def load_checkpoint(path: str | Path) -> tuple[DepthNetwork, TrainConfig]:
     blob = _read(path)
     state = blob["state_dict"]
     net = cfg.network
-    network = build_network(net.name, size=net.size, **net.options)
+    # The checkpoint holds every weight: an ImageNet file named at training time is not read.
+    options = {k: v for k, v in net.options.items() if k != "pretrained"}
+    network = build_network(net.name, size=net.size, **options)
     weights = {k.removeprefix("network."): v for k, v in state.items() if k.startswith("network.")}
     missing, unexpected = network.load_state_dict(weights, strict=False)
     if missing or unexpected:

@@ -13,12 +13,19 @@ The LightningModule combines them (paper eq. 11-12)::
         loss = loss + w_pseudo * w_si * scale_invariant_loss(out.depth, pseudo)
     if w_contr:
         loss = loss + w_pseudo * w_contr * contrastive_loss(head(out.guidance), pseudo, gt)
+
+Mixed precision: every loss runs with autocast off and its floating inputs cast up to float32
+(``_in_float32``), so the contrastive loss's matmuls, exp and log-sum, the SI loss's logs and the
+edge term's exp never run in bfloat16 or float16; the gradient flows back to the half-precision
+activations through the casts.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any, NamedTuple
+import contextlib
+import functools
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple, ParamSpec, TypeVar
 
 import torch
 import torch.nn.functional as F
@@ -66,6 +73,45 @@ BLOCK_SIZES: dict[str, _BlockSizes] = {
 }
 
 
+_P = ParamSpec("_P")
+_R = TypeVar("_R")
+
+
+def _up(x: Any) -> Any:
+    """``x`` with every floating tensor in it (tuples and lists too) at least float32."""
+    if isinstance(x, Tensor):
+        return x.to(torch.promote_types(x.dtype, torch.float32)) if x.is_floating_point() else x
+    if isinstance(x, tuple | list):
+        return type(x)(_up(v) for v in x)
+    return x
+
+
+def _in_float32(fn: Callable[_P, _R]) -> Callable[_P, _R]:
+    """Run a loss with autocast off and its floating inputs cast up to float32 (mixed
+    precision: bf16/fp16 activations in, a float32 loss out)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: _P.args, **kwargs: _P.kwargs) -> _R:
+        mixed = torch.is_autocast_enabled("cpu") or torch.is_autocast_enabled("cuda")
+        if not mixed and not any(_has_half(a) for a in (*args, *kwargs.values())):
+            return fn(*args, **kwargs)  # the float32 path is untouched
+        with contextlib.ExitStack() as stack:
+            for device in ("cpu", "cuda"):
+                if torch.is_autocast_enabled(device):
+                    stack.enter_context(torch.autocast(device, enabled=False))
+            return fn(*_up(args), **{k: _up(v) for k, v in kwargs.items()})
+
+    return wrapper
+
+
+def _has_half(x: Any) -> bool:
+    if isinstance(x, Tensor):
+        return x.dtype in (torch.float16, torch.bfloat16)
+    if isinstance(x, tuple | list):
+        return any(_has_half(v) for v in x)
+    return False
+
+
 def _zero_with_graph(x: Tensor) -> Tensor:
     """A 0-dim zero connected to ``x``'s graph, so ``backward()`` works (and gives zeros).
 
@@ -84,6 +130,7 @@ def _check_same_shape(name_a: str, a: Tensor, name_b: str, b: Tensor) -> None:
 # ---------------------------------------------------------------------------------------------
 
 
+@_in_float32
 def gt_loss(pred: Tensor, gt: Tensor) -> Tensor:
     """``L_GT`` (eq. 9-10): smooth L1 (beta = 1 m) against the ground truth.
 
@@ -104,6 +151,7 @@ def gt_loss(pred: Tensor, gt: Tensor) -> Tensor:
     return F.smooth_l1_loss(pred[mask], gt[mask], beta=1.0)
 
 
+@_in_float32
 def edge_smoothness(pred: Tensor, image: Tensor) -> Tensor:
     """``L_e`` (eq. 8): edge-aware smoothness ``|dx D| e^{-|dx I|} + |dy D| e^{-|dy I|}``.
 
@@ -134,6 +182,7 @@ def edge_smoothness(pred: Tensor, image: Tensor) -> Tensor:
     return loss
 
 
+@_in_float32
 def base_loss(
     pred: Tensor,
     gt: Tensor,
@@ -161,6 +210,7 @@ def base_loss(
     return w_edge * edge_smoothness(pred, image) + w_gt * l_gt
 
 
+@_in_float32
 def masked_mse(pred: Tensor, gt: Tensor) -> Tensor:
     """GuideNet's official loss, kept as an option: ``mean(((gt > 1e-3) * (pred - gt))^2)``.
 
@@ -490,6 +540,7 @@ def _work_dtype(dtype: torch.dtype, temperature: float) -> torch.dtype:
     )
 
 
+@_in_float32
 def contrastive_loss(
     features: Tensor,
     pseudo_depth: Tensor,
@@ -610,6 +661,7 @@ def _sample_si_pixels(
     return chosen.reshape(valid.shape)
 
 
+@_in_float32
 def scale_invariant_loss(
     pred: Tensor,
     pseudo_depth: Tensor,

@@ -29,10 +29,22 @@ from torch import Tensor
 from cops.data.batch import valid_mask
 from cops.schema import METRIC_NAMES
 
-__all__ = ["MetricAccumulator", "depth_metrics", "per_image_metrics"]
+__all__ = ["MetricAccumulator", "depth_metrics", "per_image_metrics", "to_gt_resolution"]
 
 #: Predicted depths at or below this many metres get inverse depth 0 (NLSPN's ``t_valid``).
 PRED_INVERSE_MIN = 1e-4
+
+
+def to_gt_resolution(pred: Tensor, gt: Tensor) -> Tensor:
+    """``pred`` (B, 1, H, W) resampled to ``gt``'s (Hg, Wg) with nearest neighbour, as
+    SupDepth4Thermal's ``compute_depth_errors`` does before its metrics (docs/datasets.md §6);
+    unchanged when the sizes already agree."""
+    if pred.shape[-2:] == gt.shape[-2:]:
+        return pred
+    if pred.dim() != 4:
+        raise ValueError(f"expected pred (B, 1, H, W) to resample, got {tuple(pred.shape)}")
+    out = torch.nn.functional.interpolate(pred.float(), size=tuple(gt.shape[-2:]), mode="nearest")
+    return out.to(pred.dtype)
 
 
 def per_image_metrics(
@@ -131,9 +143,14 @@ class MetricAccumulator:
         self._sums = dict.fromkeys(METRIC_NAMES, 0.0)
 
     def update(self, pred: Tensor, gt: Tensor) -> None:
-        """Add the per-image metrics of a batch: ``pred``, ``gt`` (B, 1, H, W) in metres."""
+        """Add the per-image metrics of a batch: ``pred`` (B, 1, H, W), ``gt`` (B, 1, Hg, Wg)
+        in metres; a GT stored at another resolution gets the prediction upsampled to it
+        (``to_gt_resolution``)."""
         values, has = per_image_metrics(
-            pred, gt, max_depth=self.max_depth, inverse_scale=self.inverse_scale
+            to_gt_resolution(pred, gt),
+            gt,
+            max_depth=self.max_depth,
+            inverse_scale=self.inverse_scale,
         )
         sums = torch.stack([values[name][has].sum() for name in METRIC_NAMES])
         n = int(has.sum())  # one host sync per batch, with the sums below

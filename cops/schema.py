@@ -135,6 +135,30 @@ TAG_ERROR = "cops.error"  # a failed trial's error, one line, truncated to the t
 TAG_FIT_SECONDS = "cops.fit_seconds"  # seconds inside the objective
 TAG_RESUME_EPOCH = "cops.resume_epoch"  # the epoch a retry resumed after
 TAG_RECONCILED = "cops.reconciled"  # "1": the run was ended by reconcile, not its worker
+# A sweep trial's latest resume checkpoint, an artifact of its run (cops/sweep/checkpoints.py):
+# set only once the upload completed, so a reader never follows a half-written one.
+TAG_CKPT_PATH = "cops.ckpt.path"  # artifact path of the latest last.ckpt
+TAG_CKPT_EPOCH = "cops.ckpt.epoch"  # the epoch it holds (Lightning's, from 0)
+TAG_CKPT_SHA256 = "cops.ckpt.sha256"
+TAG_CKPT_SIZE = "cops.ckpt.size"  # bytes
+TAG_RESUMED_FROM_RUN = "cops.resumed_from.run"  # the run whose checkpoint a retry resumed
+TAG_RESUMED_FROM_EPOCH = "cops.resumed_from.epoch"  # the epoch it resumed at (epochs saved)
+TAG_DEVICE = "cops.device"  # as ATTR_DEVICE, on the trial's run
+TAG_BEST_RUN_ID = "cops.best_run_id"  # on the parent run: the best trial's child run
+TAG_BEST_LABEL = "cops.best_label"  # on the parent run: the best trial's row label
+#: The prefix of the best trial's metrics logged on the parent run (``best/test/all/rmse``).
+BEST_METRIC_PREFIX = "best/"
+# MLflow's own tags, which its UI shows in a run's overview (and an experiment's description).
+MLFLOW_NOTE = "mlflow.note.content"  # the description (Markdown) of a run or an experiment
+MLFLOW_GIT_COMMIT = "mlflow.source.git.commit"
+MLFLOW_SOURCE_NAME = "mlflow.source.name"
+MLFLOW_SOURCE_TYPE = "mlflow.source.type"
+MLFLOW_USER = "mlflow.user"
+MLFLOW_PARENT_RUN_ID = "mlflow.parentRunId"
+#: An experiment's kind: MLflow 3's UI opens a ``custom_model_development`` experiment in its
+#: "Model training" view (runs table, charts), not the GenAI one (traces).
+MLFLOW_EXPERIMENT_KIND = "mlflow.experimentKind"
+EXPERIMENT_KIND_TRAINING = "custom_model_development"
 #: Values of ``TAG_ROLE``.
 ROLE_STUDY = "study"
 ROLE_TRIAL = "trial"
@@ -179,6 +203,11 @@ ATTR_METRICS = "metrics"
 ATTR_FIT_SECONDS = "fit_seconds"
 ATTR_ERROR = "error"
 ATTR_PRUNED = "pruned"
+ATTR_RESUMED_FROM = "resumed_from"  # {"run_id", "epoch", "source": "local" | "mlflow"}
+ATTR_DEVICE = "device"  # the worker's device: "cuda:2" (its CUDA_VISIBLE_DEVICES), "cpu"
+ATTR_THREADS = "threads"  # the worker's torch intra-op threads during the trial
+#: A grid trial's value on a varied axis that is no Optuna param (``axis:network.name``).
+ATTR_AXIS_PREFIX = "axis:"
 
 # Optuna trial system attrs: a re-queued trial's lineage, and Optuna's own enqueue key.
 SYS_FAILED_TRIAL = "failed_trial"  # the number of the first attempt of this cell x seed
@@ -194,9 +223,6 @@ STUDY_OBJECTIVE = "objective"
 STUDY_DIRECTION = "direction"
 STUDY_SEEDS = "seeds"
 STUDY_EXPECTED = "expected"
-STUDY_CELLS = "cells"
-STUDY_TABLE = "table"
-STUDY_SPEC = "spec"
 STUDY_USER_OVERRIDES = "user_overrides"  # {"set": {...}, "data_root": {...}} from the CLI
 STUDY_HOST_PREFIX = "cops:host:"  # + hostname -> pid: the hosts that ran workers of the study
 
@@ -218,6 +244,9 @@ TRIAL_ATTRS: tuple[str, ...] = (
     ATTR_FIT_SECONDS,
     ATTR_ERROR,  # FAIL: one line
     ATTR_PRUNED,  # PRUNED: the pruner's note
+    ATTR_DEVICE,  # the device it ran on (the worker's pinned GPUs, or cpu)
+    ATTR_THREADS,  # its worker's intra-op threads
+    ATTR_RESUMED_FROM,  # the checkpoint it resumed from: run id and epoch (absent: fresh)
 )
 #: The attrs of one attempt's outcome: a retry copies the dead attempt's user attrs and must
 #: clear these, or it would inherit a result it did not produce.
@@ -228,6 +257,7 @@ OUTCOME_ATTRS: tuple[str, ...] = (
     ATTR_PRUNED,
     ATTR_RESUME_EPOCH,
     ATTR_FIT_SECONDS,
+    ATTR_RESUMED_FROM,
 )
 
 #: Trial states as a results frame and the ``cops.state`` tag spell them: the names of

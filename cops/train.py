@@ -13,12 +13,22 @@ The total loss (docs/method.md §7, paper eq. 11-12) is ``L_base + w_pseudo * L_
 ``beta`` is 1 in the first half of the epochs, 0 after), and the one enabled term otherwise.
 COPS's projection head (a 1x1 conv on the network's guidance feature) exists only here, in
 training; ``CopsModule.network`` is the exported model, with no extra inference cost.
+
+At GPU scale (``trainer.*``): ``precision: bf16-mixed`` / ``16-mixed`` runs the network under
+autocast while the losses and metrics work in float32; ``channels_last`` puts the network and
+its image inputs in NHWC; ``strategy: ddp`` with ``devices: N`` trains one run on N devices,
+each rank a forked process (so it runs inside a sweep worker, which Lightning's re-launching
+``ddp`` would start again). Only rank 0 logs and writes checkpoints and panels. Test metrics
+are exact under DDP: each rank keeps its images' metrics keyed by frame, the ranks' records are
+gathered, the duplicates that the distributed sampler pads a shard with are dropped, and only
+then is the mean over images taken, so the result is the single-process one.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
+import multiprocessing
 import os
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
@@ -27,7 +37,7 @@ from typing import Any
 import lightning.pytorch as pl
 import torch
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
-from lightning.pytorch.loggers import Logger
+from lightning.pytorch.loggers import Logger, MLFlowLogger
 from torch import Tensor, nn
 
 from cops.config import TrainConfig, needs_pseudo
@@ -36,11 +46,21 @@ from cops.data.module import CopsDataModule
 from cops.errors import ConfigError
 from cops.losses import base_loss, contrastive_loss, pseudo_weights, scale_invariant_loss
 from cops.metrics import MetricAccumulator
-from cops.networks import DepthNetwork, NetOutput, build_network
+from cops.networks import DepthNetwork, NetOutput, build_network, predict_depth
+from cops.networks.pretrained import REPORT_ARTIFACT
+from cops.networks.testtime import TEST_TIME_ARTIFACT, resolve_flip
 from cops.schema import METRIC_NAMES
 from cops.viz import colorize_depth, colorize_error, image_to_uint8, labelled_panel
 
-__all__ = ["CopsModule", "EMACallback", "NonFiniteLossError", "fit", "needs_pseudo"]
+__all__ = [
+    "ChannelsLast",
+    "CopsModule",
+    "EMACallback",
+    "NonFiniteLossError",
+    "fit",
+    "needs_pseudo",
+    "record_network",
+]
 
 
 class NonFiniteLossError(RuntimeError):
@@ -81,7 +101,7 @@ class CopsModule(pl.LightningModule):
             # Training-only 1x1 projection of the guidance feature (docs/method.md §2.3).
             self.projection = nn.Conv2d(self.network.guidance_channels, net.proj_dim, 1)
         self._val = MetricAccumulator(max_depth=max_depth, inverse_scale=inverse_scale)
-        self._test: dict[str, MetricAccumulator] = {}
+        self._test: dict[str, _PerImage] = {}
         self._panels_written: set[str] = set()
         self.test_results: dict[str, float] = {}
 
@@ -161,11 +181,16 @@ class CopsModule(pl.LightningModule):
         self.log_dict({f"train/{k}": v.detach() for k, v in terms.items()}, batch_size=bs)
         return terms["loss"]
 
+    def setup(self, stage: str) -> None:
+        if self.trainer.global_rank != 0:
+            self.panel_dir = None  # rank 0 writes the panels
+
     def on_validation_epoch_start(self) -> None:
         self._val.reset()
 
     def validation_step(self, batch: Batch, batch_idx: int) -> None:
-        self._val.update(self.network(batch).depth, batch["gt"])
+        # The GT as stored where it is not on the image grid (ViViD): metrics at its resolution.
+        self._val.update(self.network(batch).depth, batch.get("gt_native", batch["gt"]))
 
     def on_validation_epoch_end(self) -> None:
         if self._val.count == 0:
@@ -174,18 +199,21 @@ class CopsModule(pl.LightningModule):
         self.log_dict({f"val/{k}": values[k] for k in METRIC_NAMES}, sync_dist=True)
 
     def on_test_epoch_start(self) -> None:
-        acc = lambda: MetricAccumulator(  # noqa: E731
-            max_depth=self.max_depth, inverse_scale=self.inverse_scale
+        acc = lambda: _PerImage(  # noqa: E731
+            max_depth=self.max_depth,
+            inverse_scale=self.inverse_scale,
+            per_image=self.trainer.world_size > 1,
         )
         self._test = {c: acc() for c in self.test_conditions}
         self._test.update({f"{c}/dense": acc() for c in self.test_conditions})
 
     def test_step(self, batch: Batch, batch_idx: int, dataloader_idx: int = 0) -> None:
         condition = self.test_conditions[dataloader_idx]
-        pred = self.network(batch).depth
-        self._test[condition].update(pred, batch["gt"])
+        pred = predict_depth(self.network, batch, flip=self.cfg.network.test_flip)
+        gt = batch.get("gt_native", batch["gt"])  # the GT's own resolution (docs/datasets.md §6)
+        self._test[condition].update(pred, gt, keys=batch["frame"])
         if "gt_dense" in batch:
-            self._test[f"{condition}/dense"].update(pred, batch["gt_dense"])
+            self._test[f"{condition}/dense"].update(pred, batch["gt_dense"], keys=batch["frame"])
         if self.panel_dir is not None and condition not in self._panels_written:
             self._panels_written.add(condition)
             write_panel(self.panel_dir / f"{condition}.png", batch, pred, max_depth=self.max_depth)
@@ -193,7 +221,7 @@ class CopsModule(pl.LightningModule):
     def on_test_epoch_end(self) -> None:
         results: dict[str, float] = {}
         pooled = {"all": [], "all/dense": []}  # type: dict[str, list[MetricAccumulator]]
-        for key, acc in self._test.items():
+        for key, acc in _gather_images(self._test).items():
             if acc.count == 0:
                 continue
             pooled["all/dense" if key.endswith("/dense") else "all"].append(acc)
@@ -207,7 +235,13 @@ class CopsModule(pl.LightningModule):
                     if metric in METRIC_NAMES:
                         results[f"test/{key}/{metric}"] = float(value)
         self.test_results = results
-        self.log_dict(results)
+        if self.trainer.world_size > 1:
+            # Every rank holds the same gathered values; as float64 tensors they reach the
+            # main process (which reads them from the logged metrics) without rounding.
+            exact = {k: torch.tensor(v, dtype=torch.float64) for k, v in results.items()}
+            self.log_dict(exact, sync_dist=True)
+        else:
+            self.log_dict(results)
 
     def configure_optimizers(self) -> Any:
         oc = self.cfg.optim
@@ -238,6 +272,86 @@ class CopsModule(pl.LightningModule):
             cycle_momentum=False,
         )
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+
+
+class _PerImage:
+    """A test split's metrics. Under DDP (``per_image``) they are kept per image, keyed by
+    frame (``Batch["frame"]``), so that the ranks' shards merge exactly: a frame seen twice
+    (the sampler's padding) counts once. In one process, one accumulator over the batches, as
+    ``cops.evaluate`` computes them (same batches, same float32 rounding)."""
+
+    def __init__(self, *, max_depth: float | None, inverse_scale: float, per_image: bool) -> None:
+        self.max_depth, self.inverse_scale = max_depth, inverse_scale
+        self.images: dict[str, MetricAccumulator] = {}
+        self.whole = (
+            None
+            if per_image
+            else MetricAccumulator(max_depth=max_depth, inverse_scale=inverse_scale)
+        )
+
+    def update(self, pred: Tensor, gt: Tensor, *, keys: Sequence[str]) -> None:
+        """Add a batch: ``pred``, ``gt`` (B, 1, H, W) in metres, ``keys`` its B frame ids."""
+        if self.whole is not None:
+            self.whole.update(pred, gt)
+            return
+        for i, key in enumerate(keys):
+            acc = MetricAccumulator(max_depth=self.max_depth, inverse_scale=self.inverse_scale)
+            acc.update(pred[i : i + 1], gt[i : i + 1])  # (1, 1, H, W)
+            self.images.setdefault(key, acc)
+
+    def pooled(self) -> MetricAccumulator:
+        """One accumulator over every image (in frame order, per image)."""
+        if self.whole is not None:
+            return self.whole
+        out = MetricAccumulator(max_depth=self.max_depth, inverse_scale=self.inverse_scale)
+        for key in sorted(self.images):
+            out.merge(self.images[key])
+        return out
+
+
+def _gather_images(splits: dict[str, _PerImage]) -> dict[str, MetricAccumulator]:
+    """Each split's accumulator over the images of every rank (each frame once)."""
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        world = torch.distributed.get_world_size()
+        if world > 1:
+            mine = {key: split.images for key, split in splits.items()}
+            everyone: list[Any] = [None] * world
+            torch.distributed.all_gather_object(everyone, mine)
+            for records in everyone:
+                for key, images in records.items():
+                    for frame, acc in images.items():
+                        splits[key].images.setdefault(frame, acc)
+    return {key: split.pooled() for key, split in splits.items()}
+
+
+class ChannelsLast(Callback):
+    """``trainer.channels_last``: the module's 4-D weights and each batch's image and sparse
+    depth in NHWC, which the convolutions of every network accept (the losses, metrics and
+    targets keep their layout; shapes never change). Tensor cores read NHWC natively; on a
+    CPU it is only a layout."""
+
+    def setup(self, trainer: pl.Trainer, pl_module: pl.LightningModule, stage: str) -> None:
+        pl_module.to(memory_format=torch.channels_last)
+
+    def _nhwc(self, batch: Any) -> None:
+        for key in ("image", "sparse"):
+            if isinstance(batch.get(key), Tensor) and batch[key].dim() == 4:
+                batch[key] = batch[key].contiguous(memory_format=torch.channels_last)
+
+    def on_train_batch_start(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, *a: Any
+    ) -> None:
+        self._nhwc(batch)
+
+    def on_validation_batch_start(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, *a: Any
+    ) -> None:
+        self._nhwc(batch)
+
+    def on_test_batch_start(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, *a: Any
+    ) -> None:
+        self._nhwc(batch)
 
 
 class EMACallback(Callback):
@@ -306,7 +420,8 @@ class EMACallback(Callback):
 
 
 def write_panel(path: Path, batch: Batch, pred: Tensor, *, max_depth: float | None) -> None:
-    """image | sparse | prediction | GT | |error| of a batch's first sample, as a PNG."""
+    """image | sparse | prediction | GT | |error| of a batch's first sample, as a PNG, ending
+    with the depth tiles' colour scale."""
     import cv2
 
     image = batch["image"][0].detach().float().cpu().numpy()  # (3, H, W)
@@ -332,7 +447,13 @@ def write_panel(path: Path, batch: Batch, pred: Tensor, *, max_depth: float | No
         f"|error| on GT pixels, 0..{top / 10.0:.1f} m (MAE {mae:.2f} m)",
     ]
     path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), labelled_panel(tiles, labels))
+    cv2.imwrite(str(path), labelled_panel(tiles, labels, colorbar=(0.0, top)))
+
+
+_STRATEGIES = {
+    "auto": "auto",
+    "ddp": "ddp_fork" if "fork" in multiprocessing.get_all_start_methods() else "ddp_spawn",
+}
 
 
 def _trainer_kwargs(cfg: TrainConfig) -> dict[str, Any]:
@@ -342,6 +463,8 @@ def _trainer_kwargs(cfg: TrainConfig) -> dict[str, Any]:
         "accelerator": tc.accelerator,
         "devices": tc.devices,
         "precision": tc.precision,
+        # Forked ranks: a sweep worker cannot be re-launched per rank as Lightning's "ddp" does.
+        "strategy": _STRATEGIES[tc.strategy],
         "gradient_clip_val": tc.gradient_clip_val,
         "log_every_n_steps": tc.log_every_n_steps,
         "check_val_every_n_epoch": tc.check_val_every_n_epoch,
@@ -403,7 +526,10 @@ def fit(
         test_conditions=dm.test_conditions,
         panel_dir=ckpt_path / "panels" if ckpt_path is not None else None,
     )
+    record_network(logger, module.network, cfg)
     all_callbacks: list[Callback] = list(callbacks)
+    if cfg.trainer.channels_last:
+        all_callbacks.append(ChannelsLast())
     if cfg.optim.ema_decay is not None:
         all_callbacks.append(EMACallback(cfg.optim.ema_decay))
     checkpoint: ModelCheckpoint | None = None
@@ -443,11 +569,35 @@ def fit(
         best = checkpoint.best_model_path if checkpoint is not None else ""
         test_ckpt = best if best and Path(best).exists() else None
         trainer.test(module, datamodule=dm, ckpt_path=test_ckpt, weights_only=True, verbose=False)
-    results.update(module.test_results)
+    # Under DDP the ranks ran in child processes: their (rank 0) metrics came back logged.
+    results.update(module.test_results or _logged(trainer, "test/"))
     for key, value in results.items():
         if not math.isfinite(value):
             raise NonFiniteLossError(f"{key} is {value} after training")
     return dict(sorted(results.items()))
+
+
+def record_network(logger: Logger | None, network: DepthNetwork, cfg: TrainConfig) -> None:
+    """Log on an MLflow run what the config alone does not say about the network: the
+    test-time options as resolved (``test_time.json``: ``flip`` and, e.g., NLSPN's default
+    ``preserve_input``) and, where ``network.options.pretrained`` loaded a file, its report
+    with the file's SHA-256 (``pretrained_report.json``). Other loggers get nothing."""
+    if not isinstance(logger, MLFlowLogger):
+        return
+    with _process_tracking_uri_kept():  # the logger's first use exports its tracking URI
+        run_id = logger.run_id
+        if run_id is None:
+            return
+        client = logger.experiment
+        flip = resolve_flip(network, cfg.network.test_flip)
+        test_time = {"flip": flip, **network.test_time_options()}
+        client.log_dict(run_id, test_time, TEST_TIME_ARTIFACT)
+        if network.pretrained_report is not None:
+            client.log_dict(run_id, network.pretrained_report.to_json(), REPORT_ARTIFACT)
+
+
+def _logged(trainer: pl.Trainer, prefix: str) -> dict[str, float]:
+    return {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith(prefix)}
 
 
 @contextlib.contextmanager

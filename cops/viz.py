@@ -12,7 +12,16 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-__all__ = ["colorize_depth", "colorize_error", "image_to_uint8", "labelled_panel"]
+__all__ = [
+    "colorize_depth",
+    "colorize_error",
+    "depth_colorbar",
+    "image_to_uint8",
+    "labelled_panel",
+    "titled",
+]
+
+_FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
 def image_to_uint8(image: np.ndarray) -> np.ndarray:
@@ -57,10 +66,58 @@ def colorize_error(error: np.ndarray, *, valid: np.ndarray, max_error: float) ->
     return colour
 
 
-def labelled_panel(
-    tiles: Sequence[np.ndarray], labels: Sequence[str], *, min_width: int = 320
+def depth_colorbar(
+    width: int, *, max_depth: float, min_depth: float = 0.0, ticks: int = 5
 ) -> np.ndarray:
-    """Stack (H, W, 3) uint8 tiles vertically, each with a caption bar; upscale small tiles."""
+    """(38, width, 3) uint8 BGR: ``colorize_depth``'s scale from ``min_depth`` (left, red) to
+    ``max_depth`` (right, blue), with ``ticks`` labelled depths in metres under it."""
+    t = np.linspace(0.0, 1.0, width, dtype=np.float32)[None, :]  # (1, W)
+    row = cv2.applyColorMap((255.0 * (1.0 - t)).astype(np.uint8), cv2.COLORMAP_TURBO)
+    bar = np.repeat(row, 18, axis=0)  # (18, W, 3)
+    scale = np.full((20, width, 3), 32, np.uint8)
+    for i in range(ticks):
+        x = round(i * (width - 1) / max(ticks - 1, 1))
+        value = min_depth + (max_depth - min_depth) * i / max(ticks - 1, 1)
+        text = f"{value:.0f} m" if i == ticks - 1 else f"{value:.0f}"
+        (w, _), _ = cv2.getTextSize(text, _FONT, 0.4, 1)
+        left = min(max(x - w // 2, 2), width - w - 2)
+        cv2.line(scale, (x, 0), (x, 4), (235, 235, 235), 1)
+        cv2.putText(scale, text, (left, 16), _FONT, 0.4, (235, 235, 235), 1)
+    return np.concatenate([bar, scale], axis=0)
+
+
+def _fit(text: str, width: int) -> tuple[str, float]:
+    """``text`` and a font scale that fit ``width`` pixels: smaller type down to 0.35, then the
+    start cut (a frame name's end is what tells it apart)."""
+    size = 0.5
+    (w, _), _ = cv2.getTextSize(text, _FONT, size, 1)
+    if w > width:
+        size = max(0.35, size * width / w)
+    while len(text) > 4 and cv2.getTextSize(text, _FONT, size, 1)[0][0] > width:
+        text = "..." + text[4:]
+    return text, size
+
+
+def titled(panel: np.ndarray, title: str) -> np.ndarray:
+    """A (H, W, 3) uint8 panel with a title bar on top (a run's label, for MLflow's image
+    view, where panels of several runs sit side by side)."""
+    bar = np.full((30, panel.shape[1], 3), 16, np.uint8)
+    cv2.putText(bar, title, (6, 21), _FONT, 0.6, (255, 255, 255), 1)
+    return np.concatenate([bar, panel], axis=0)
+
+
+def labelled_panel(
+    tiles: Sequence[np.ndarray],
+    labels: Sequence[str],
+    *,
+    min_width: int = 320,
+    colorbar: tuple[float, float] | None = None,
+) -> np.ndarray:
+    """Stack (H, W, 3) uint8 tiles vertically, each with a caption bar; upscale small tiles.
+
+    ``colorbar=(min_depth, max_depth)`` ends the panel with the depth tiles' colour scale
+    (``depth_colorbar``) at the panel's width.
+    """
     out = []
     for tile, label in zip(tiles, labels, strict=True):
         h, w = tile.shape[:2]
@@ -68,9 +125,15 @@ def labelled_panel(
         if scale > 1:
             tile = cv2.resize(tile, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
         bar = np.full((22, tile.shape[1], 3), 32, np.uint8)
-        cv2.putText(bar, label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (235, 235, 235), 1)
+        text, size = _fit(label, tile.shape[1] - 12)
+        cv2.putText(bar, text, (6, 16), _FONT, size, (235, 235, 235), 1)
         out.extend([bar, tile])
     width = max(t.shape[1] for t in out)
+    if colorbar is not None:
+        caption = np.full((22, width, 3), 32, np.uint8)
+        text = "depth scale (black = no measurement)"
+        cv2.putText(caption, text, (6, 16), _FONT, 0.5, (235, 235, 235), 1)
+        out += [caption, depth_colorbar(width, min_depth=colorbar[0], max_depth=colorbar[1])]
     padded = [
         np.pad(t, ((0, 0), (0, width - t.shape[1]), (0, 0))) if t.shape[1] < width else t
         for t in out

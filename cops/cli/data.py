@@ -12,7 +12,7 @@ from typing import Annotated
 import typer
 
 from cops import schema
-from cops.cli._common import UsageError
+from cops.cli._common import UsageError, fail
 
 __all__ = ["register"]
 
@@ -68,11 +68,30 @@ def synth(
     typer.echo(f"wrote {frames} {preset} frames to {path} in {time.perf_counter() - start:.1f} s")
 
 
-def check(root: RootArg, dataset: DatasetOpt = "ms2", modality: ModalityOpt = "thermal") -> None:
+def check(
+    root: RootArg,
+    dataset: DatasetOpt = "ms2",
+    modality: ModalityOpt = "thermal",
+    strict: Annotated[
+        bool,
+        typer.Option(
+            "--strict",
+            help="also check every file the official loaders open against the release's "
+            "layout manifest (all cameras, splits, calibration, odometry); list every problem",
+        ),
+    ] = False,
+) -> None:
     """Read every file of every split; print counts, or one line naming a bad file."""
     # deferred: the loaders import torch and OpenCV.
     from cops.data.check import check_dataset
+    from cops.data.layout import check_layout
 
+    if strict:
+        problems = check_layout(_dataset(dataset), root)
+        for problem in problems:
+            typer.echo(f"problem: {problem}", err=True)
+        if problems:
+            fail(f"{root}: {len(problems)} problems against the {dataset} release layout")
     reports = check_dataset(_dataset(dataset), root, modality=_modality(modality), progress=True)
     caches = sorted({m for r in reports for m in r.pseudo})
     head = f"{'split':<12} {'sequences':>9} {'frames':>7} {'samples':>7}"
@@ -83,7 +102,8 @@ def check(root: RootArg, dataset: DatasetOpt = "ms2", modality: ModalityOpt = "t
     for r in reports:
         for note in r.notes:
             typer.echo(f"note: {note}")
-    typer.echo(f"ok: {root} is a readable {dataset} tree ({modality})")
+    what = "conforms to the release layout and is readable" if strict else "is readable"
+    typer.echo(f"ok: {root} {what} as a {dataset} tree ({modality})")
 
 
 def show(

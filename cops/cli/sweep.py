@@ -113,6 +113,24 @@ TrialSecondsOpt = Annotated[
     float,
     typer.Option("--trial-seconds", min=0.0, help="trivial objective: seconds per trial."),
 ]
+GpusOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--gpus",
+        help="GPU indices for the local workers (0,2,3), one worker per GPU (or group); "
+        "default: every visible GPU. Each worker gets its own in CUDA_VISIBLE_DEVICES.",
+        show_default=False,
+    ),
+]
+GpusPerTrialOpt = Annotated[
+    int,
+    typer.Option(
+        "--gpus-per-trial",
+        min=1,
+        help="GPUs of one worker, trained on with DDP (needs --set trainer.strategy=ddp "
+        "--set trainer.devices=K).",
+    ),
+]
 
 
 def _quiet_libraries() -> None:
@@ -210,12 +228,30 @@ def validate(
     typer.echo(str(report))
 
 
+def _workers(text: str) -> int | None:
+    """``--workers``: a count (0: only enqueue), or ``auto`` (None: one per GPU, or one)."""
+    text = text.strip().lower()
+    if text == "auto":
+        return None
+    if not text.isdigit():
+        fail(f"--workers: expected a count (0: only enqueue) or auto, got {text!r}")
+    return int(text)
+
+
 def run(
     spec: SpecArg,
     profile: ProfileOpt = None,
     workers: Annotated[
-        int, typer.Option("--workers", "-w", min=0, help="Local worker processes; 0: only enqueue.")
-    ] = 1,
+        str,
+        typer.Option(
+            "--workers",
+            "-w",
+            help="Local worker processes (0: only enqueue), or auto: one per GPU (or per "
+            "--gpus-per-trial group), one on a machine without GPUs.",
+        ),
+    ] = "1",
+    gpus: GpusOpt = None,
+    gpus_per_trial: GpusPerTrialOpt = 1,
     retry_failed: Annotated[
         bool, typer.Option("--retry-failed", help="Re-queue cells whose trials failed.")
     ] = False,
@@ -235,8 +271,11 @@ def run(
     worker processes. Exits 1 when a trial of this run failed, and says why."""
     # deferred: as in _sweep.
     from cops.sweep import run_sweep
+    from cops.sweep.devices import parse_gpus
 
     _check_objective(objective)
+    count = _workers(workers)
+    gpu_ids = parse_gpus(gpus) if gpus is not None else None
     sweep = _sweep(
         spec,
         data_root,
@@ -251,7 +290,9 @@ def run(
     )
     result = run_sweep(
         sweep,
-        workers=workers,
+        workers=count,
+        gpus=gpu_ids,
+        gpus_per_trial=gpus_per_trial,
         retry_failed=retry_failed,
         objective=objective,
         options={"seconds": trial_seconds},
@@ -265,7 +306,7 @@ def run(
         + (f", cancelled {e.stale_cancelled} stale" if e.stale_cancelled else "")
     )
     _print_status(sweep)
-    if workers > 0 and result.progress.finished:
+    if count != 0 and result.progress.finished:
         _publish_table(sweep)
         if objective == "fit":  # the trivial objective trains no model
             _register_models(sweep)
@@ -311,12 +352,35 @@ def worker(
     trial_seconds: TrialSecondsOpt = 0.0,
     data_root: DataRootOpt = None,
     sets: SetOpt = None,
+    gpu: Annotated[
+        str | None,
+        typer.Option(
+            "--gpu",
+            help="Pin this worker to GPU N (or a group: 0,1, for DDP trials) through "
+            "CUDA_VISIBLE_DEVICES, read through one already set (a SLURM job's).",
+            show_default=False,
+        ),
+    ] = None,
+    threads: Annotated[
+        int | None,
+        typer.Option(
+            "--threads",
+            envvar="COPS_THREADS",
+            min=1,
+            help="Torch intra-op threads (default: OMP_NUM_THREADS, else the cores this "
+            "process may use divided by the workers on its host).",
+            show_default=False,
+        ),
+    ] = None,
 ) -> None:
     """Run WAITING trials of a sweep until none is left (or forever); join from any host."""
     # deferred: as in _sweep.
     from cops.sweep import OBJECTIVES, run_worker
+    from cops.sweep.devices import parse_gpus, pin_gpus
 
     _check_objective(objective)
+    if gpu is not None:
+        pin_gpus(parse_gpus(gpu, option="--gpu"))
     sweep = _sweep(
         spec,
         data_root,
@@ -336,6 +400,8 @@ def worker(
         options={"seconds": trial_seconds},
         forever=forever,
         poll_interval=poll_interval,
+        threads=threads,
+        size_threads=True,
     )
     typer.echo(
         f"worker done: {len(report.outcomes)} trial(s), {report.count('COMPLETE')} complete, "

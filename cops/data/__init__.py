@@ -9,6 +9,8 @@ Build a split with ``build_dataset("ms2", root=..., split="test_night")``; its i
 - ``registry``: ``DATASETS``, ``DATASET_INFO``, ``build_dataset``;
 - ``ms2`` / ``vivid``: the loaders of the real layouts; ``base``: what they share;
 - ``synth`` (with ``scenes``, ``sensors``, ``thermal``): the synthetic set;
+- ``layout``: the real releases' layout manifests and ``check_layout`` (``data check --strict``);
+- ``tasks``: MS2 stereo pairs and odometry snippets, readers of every camera (thr, rgb, nir);
 - ``io``, ``transforms``, ``pseudo``, ``check``, ``show``, ``module``.
 
 This file only re-exports, and lazily: the loaders import OpenCV and the synthetic renderer,

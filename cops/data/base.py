@@ -4,7 +4,8 @@ A dataset subclass only says where its files are (``_read_image``, ``_read_depth
 ``_intrinsics``). This base turns one frame into a ``cops.data.Sample``::
 
     read (sensor units, metres) -> [train] random crop -> [train, augment] zoom, flip, jitter
-    -> image: thermal raw / 2^14 -> 1-99% clip -> normalise -> 3 channels | RGB /255 -> ImageNet
+    -> image: thermal raw / 2^14 -> 1-99% clip -> normalise -> 3 channels | RGB /255 -> mean/std
+    (``rgb_norm``: official 0.45/0.225 or ImageNet)
     -> tensors
 """
 
@@ -76,6 +77,7 @@ class DepthDataset(Dataset[Sample], abc.ABC):
         thermal_clip: ``image`` (per-image 1-99% bounds) or ``group`` (averaged over
             neighbouring frames).
         thermal_rearrange: apply the 30-bin group-wise rearrangement after clipping.
+        rgb_norm: ``official`` (mean 0.45, std 0.225, SupDepth4Thermal's) or ``imagenet``.
     """
 
     dataset: ClassVar[str]
@@ -95,6 +97,7 @@ class DepthDataset(Dataset[Sample], abc.ABC):
         seed: int,
         thermal_clip: str = "image",
         thermal_rearrange: bool = False,
+        rgb_norm: str = "official",
     ) -> None:
         self.root = Path(root)
         self.split = split
@@ -109,6 +112,7 @@ class DepthDataset(Dataset[Sample], abc.ABC):
         self.seed = seed
         self.thermal_clip = thermal_clip
         self.thermal_rearrange = thermal_rearrange
+        self.rgb_norm = rgb_norm
 
     # ----- what a subclass provides -------------------------------------------------------
 
@@ -196,7 +200,7 @@ class DepthDataset(Dataset[Sample], abc.ABC):
         if self.modality == "thermal":
             image = self._thermal_input(frame.image, index, params)
         else:
-            image = normalize_rgb(frame.image)
+            image = normalize_rgb(frame.image, norm=self.rgb_norm)
         sample: Sample = {
             "image": torch.from_numpy(image),  # (3, H, W)
             "sparse": _depth_tensor(frame.depths["sparse"]),  # (1, H, W)
@@ -205,7 +209,7 @@ class DepthDataset(Dataset[Sample], abc.ABC):
             "condition": ref.condition,
             "frame": ref.key,
         }
-        for key in ("pseudo", "gt_dense"):
+        for key in ("pseudo", "gt_dense", "gt_native"):
             if key in frame.depths:
                 sample[key] = _depth_tensor(frame.depths[key])
         return sample

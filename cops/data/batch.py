@@ -38,6 +38,10 @@ class Sample(_SampleRequired, total=False):
     """(1, H, W) float32 metres: foundation-model pseudo-depth, present when a cache exists."""
     gt_dense: Tensor
     """(1, H, W) float32 metres: the full dense truth; synthetic data only."""
+    gt_native: Tensor
+    """(1, Hg, Wg) float32 metres: the GT as stored, when that is not the image's resolution
+    (ViViD's unresized depth), evaluation splits only; the metrics upsample the prediction to
+    it (``cops.metrics.to_gt_resolution``)."""
 
 
 class _BatchRequired(TypedDict):
@@ -52,6 +56,7 @@ class _BatchRequired(TypedDict):
 class Batch(_BatchRequired, total=False):
     pseudo: Tensor  # (B, 1, H, W)
     gt_dense: Tensor  # (B, 1, H, W)
+    gt_native: Tensor  # (B, 1, Hg, Wg)
 
 
 def valid_mask(depth: Tensor) -> Tensor:

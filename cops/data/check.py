@@ -4,6 +4,10 @@
 maps, calibration, cached pseudo-depth): a missing file named by a split, a wrong bit depth,
 channel count or shape, or an unreadable PNG raises ``DataError`` with one line naming the
 file and what was expected. It returns per-split counts.
+
+This checks what cops's loaders read. ``cops.data.layout.check_layout`` (``data check
+--strict``) checks every file the official loaders open against the release's manifest and
+lists every problem instead of stopping at the first.
 """
 
 from __future__ import annotations

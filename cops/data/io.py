@@ -68,9 +68,15 @@ def read_image(
     shape: tuple[int, int] | None = None,
     context: str | None = None,
 ) -> np.ndarray:
-    """Read a camera frame: thermal -> (H, W) uint16 raw counts; rgb -> (H, W, 3) uint8 RGB."""
+    """Read a camera frame: thermal -> (H, W) uint16 raw counts; rgb -> (H, W, 3) uint8 RGB;
+    nir -> (H, W) uint8 (MS2's near-infrared camera)."""
     img = _imread(path, context)
-    if modality == "thermal":
+    if modality == "nir":
+        if img.dtype != np.uint8 or img.ndim != 2:
+            raise DataError(
+                f"{path}: expected a 1-channel uint8 NIR PNG, got {_describe(img)}{_where(context)}"
+            )
+    elif modality == "thermal":
         if img.dtype != np.uint16 or img.ndim != 2:
             raise DataError(
                 f"{path}: expected a 1-channel uint16 thermal PNG, got {_describe(img)}"

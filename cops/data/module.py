@@ -141,6 +141,8 @@ class CopsDataModule(LightningDataModule):
                 seed=self.seed,
                 thermal_clip=cfg.thermal_clip,
                 thermal_rearrange=cfg.thermal_rearrange,
+                rgb_norm=cfg.rgb_norm,
+                eval_resolution=cfg.eval_resolution,
             )
         if cache is not None:
             missing = [p for ds in self._datasets.values() for p in ds.missing_pseudo()]

@@ -64,8 +64,8 @@ MS2_SEQUENCES: dict[str, tuple[str, ...]] = {
 #: Official per-split strides (SupDepth4Thermal base config).
 MS2_STEPS = {"train": 1, "val": 3, "test_day": 10, "test_night": 10, "test_rain": 10}
 _TEST_CONDITION = {"test_day": "day", "test_night": "night", "test_rain": "rain"}
-_MOD_DIR = {"thermal": "thr", "rgb": "rgb"}
-_K_KEY = {"thermal": "K_thrL", "rgb": "K_rgbL"}
+_MOD_DIR = {"thermal": "thr", "rgb": "rgb", "nir": "nir"}
+_K_KEY = {"thermal": "K_thrL", "rgb": "K_rgbL", "nir": "K_nirL"}
 _STAMP = re.compile(r"_(\d{4})-(\d{2})-(\d{2})-(\d{2})-\d{2}-\d{2}$")
 
 
@@ -143,6 +143,8 @@ class MS2Dataset(DepthDataset):
         split: train, val, test_day, test_night, test_rain.
         sample_step: stride over the concatenated frame list (dropping the last frame);
             None = the official per-split stride (``MS2_STEPS``).
+        rgb_norm, eval_resolution: as ``ViViDDataset`` (MS2's GT is stored at the image's
+            resolution, so ``eval_resolution`` changes nothing here).
         Other arguments as ``DepthDataset``.
     """
 
@@ -161,6 +163,8 @@ class MS2Dataset(DepthDataset):
         seed: int = 0,
         thermal_clip: str = "image",
         thermal_rearrange: bool = False,
+        rgb_norm: str = "official",
+        eval_resolution: str = "gt",
     ) -> None:
         root = Path(root)
         all_refs, stems = ms2_frames(root, split, modality)
@@ -184,7 +188,9 @@ class MS2Dataset(DepthDataset):
             seed=seed,
             thermal_clip=thermal_clip,
             thermal_rearrange=thermal_rearrange,
+            rgb_norm=rgb_norm,
         )
+        self.eval_resolution = eval_resolution  # MS2 stores its GT on the image grid
         self._mod = _MOD_DIR[modality]
         self._K = {
             seq: read_calib(root / "sync_data" / seq / "calib.npy", modality) for seq in stems

@@ -11,7 +11,7 @@ from typing import Any
 from cops import schema
 from cops.data.base import DepthDataset
 from cops.data.ms2 import MS2_STEPS, MS2Dataset
-from cops.data.vivid import VIVID_SEQUENCES, ViViDDataset
+from cops.data.vivid import VIVID_SEQUENCES, VIVID_STEPS, ViViDDataset
 from cops.errors import ConfigError
 
 __all__ = ["DATASETS", "DATASET_INFO", "DatasetInfo", "build_dataset"]
@@ -24,7 +24,9 @@ class DatasetInfo:
     Attributes:
         splits: every split name.
         test_splits: (split, condition) pairs in the paper's table order.
-        max_depth: evaluation range in metres (GT beyond it is ignored).
+        max_depth: evaluation range in metres (GT beyond it is ignored), the default of
+            every condition.
+        eval_range: condition -> its evaluation range in metres (docs/datasets.md §6).
         inverse_scale: multiplies 1/m to get the tables' inverse-depth unit (MS2 1000 = 1/km,
             ViViD 1 = 1/m).
         pseudo_max_depth: the metric foundation model's cap (outdoor 80 m, indoor 20 m).
@@ -37,10 +39,15 @@ class DatasetInfo:
     inverse_scale: float
     pseudo_max_depth: float
     default_steps: dict[str, int]
+    eval_range: dict[str, float]
 
     def condition(self, split: str) -> str:
         """The condition of a test split (``test_night`` -> ``night``)."""
         return dict(self.test_splits)[split]
+
+    def max_depth_of(self, condition: str) -> float:
+        """The evaluation range of ``condition`` in metres (``max_depth`` if not listed)."""
+        return self.eval_range.get(condition, self.max_depth)
 
     @property
     def test_split_names(self) -> tuple[str, ...]:
@@ -55,6 +62,8 @@ DATASET_INFO: dict[str, DatasetInfo] = {
         inverse_scale=1000.0,
         pseudo_max_depth=80.0,
         default_steps=dict(MS2_STEPS),
+        # SupDepth4Thermal's compute_depth_errors: 1e-3 to 80 m under every condition.
+        eval_range={"day": 80.0, "night": 80.0, "rain": 80.0},
     ),
     "vivid": DatasetInfo(
         splits=tuple(VIVID_SEQUENCES),
@@ -62,12 +71,14 @@ DATASET_INFO: dict[str, DatasetInfo] = {
         max_depth=10.0,
         inverse_scale=1.0,
         pseudo_max_depth=20.0,
-        default_steps=dict.fromkeys(VIVID_SEQUENCES, 1),
+        default_steps=dict(VIVID_STEPS),
+        # ThermalMonoDepth's eval_depth.py, indoor scenes: 1e-3 to 10 m.
+        eval_range={"bright": 10.0, "dark": 10.0},
     ),
 }
 
 #: name -> dataset class; each takes ``(root, *, split, modality, sample_step, crop, augment,
-#: pseudo_dir, seed, thermal_clip, thermal_rearrange)``.
+#: pseudo_dir, seed, thermal_clip, thermal_rearrange, rgb_norm, eval_resolution)``.
 DATASETS: dict[str, Callable[..., DepthDataset]] = {"ms2": MS2Dataset, "vivid": ViViDDataset}
 
 
@@ -96,7 +107,8 @@ def build_dataset(
         augment: zoom, flip and jitter on the train split.
         pseudo_dir: a pseudo-depth cache folder (``cops.data.pseudo``); None = no pseudo.
         seed: fixes evaluation-time randomness (ViViD's sparse points).
-        options: ``thermal_clip`` (``image`` | ``group``), ``thermal_rearrange`` (bool).
+        options: ``thermal_clip`` (``image`` | ``group``), ``thermal_rearrange`` (bool),
+            ``rgb_norm`` (``official`` | ``imagenet``), ``eval_resolution`` (``gt`` | ``image``).
     """
     if name not in DATASETS:
         raise ConfigError(

@@ -5,6 +5,8 @@
   fixed-pattern noise; nearly unchanged at night; lower contrast in rain.
 - ``rgb_image``: sunlit and textured by day; dark, noisy and full of lamp glare at night; rain
   streaks, droplet blur and a windscreen wiper in rain (the MS2 RGB camera sits inside the car).
+- ``nir_image``: MS2's near-infrared camera: one 8-bit channel, the visible rendering weighted
+  towards red.
 - ``lidar_sweep``: one sweep of a ~32-beam spinning LiDAR projected into the camera (dropout;
   rain: more dropout and a few spurious near returns).
 - ``accumulated_gt``: like MS2's ``depth_filtered``: accumulated sweeps, semi-dense, nothing
@@ -30,6 +32,7 @@ from cops.data.thermal import THERMAL_SCALE, celsius_to_raw
 __all__ = [
     "accumulated_gt",
     "lidar_sweep",
+    "nir_image",
     "pseudo_depth",
     "rgb_image",
     "smooth_field",
@@ -267,6 +270,26 @@ def rgb_image(
     img = img + rng.standard_normal(img.shape, dtype=np.float32) * (noise + shot)
     img = np.clip(img, 0.0, 1.0) ** (1 / 2.2)  # display gamma
     return np.round(img * 255).astype(np.uint8)
+
+
+def nir_image(
+    scene: Scene,
+    hit: Hit,
+    cam: Camera,
+    rng: np.random.Generator,
+    *,
+    condition: str,
+    frame: int = 0,
+    windscreen: bool = False,
+) -> np.ndarray:
+    """(H, W) uint8 near-infrared image, MS2's NIR format (one 8-bit channel).
+
+    The visible-light rendering of ``rgb_image`` weighted towards red (a silicon sensor behind
+    a long-pass filter): the same lighting, glare and rain, without colour.
+    """
+    rgb = rgb_image(scene, hit, cam, rng, condition=condition, frame=frame, windscreen=windscreen)
+    grey = rgb.astype(np.float32) @ np.array([0.55, 0.33, 0.12], np.float32)  # (H, W)
+    return np.clip(np.round(grey), 0, 255).astype(np.uint8)
 
 
 def _rain(img: np.ndarray, rng: np.random.Generator, *, frame: int, windscreen: bool) -> None:

@@ -2,8 +2,11 @@
 
 ``write_synthetic(out, preset="ms2" | "vivid", frames=N, size=(H, W), seed=S)`` ray-casts
 analytic scenes (``cops.data.scenes``) and simulates every sensor (``cops.data.sensors``),
-then writes exactly the files, folder names, dtypes, scale factors, ``calib.npy`` keys and
-split lists that the real datasets have, so the same loaders read it and a user's download.
+then writes the files, folder names, dtypes, resolutions, scale factors, ``calib.npy`` keys
+and split lists that the real datasets have and that their official loaders open (both sides
+of every MS2 stereo pair, NIR, odometry; ViViD's split files, its varying-light sequence and
+its unresized depth), so the same loaders, ours and the authors', read it and a user's
+download. ``cops.data.layout`` checks a tree against the releases' own manifests.
 Extra content lives only where the real layouts have nothing (``docs/datasets.md`` §5):
 
 - dense GT: ``proj_depth/<seq>/<mod>/depth_dense/`` (MS2), ``<seq>/Depth_T_dense/`` and
@@ -23,7 +26,7 @@ import os
 import secrets
 import shutil
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -33,16 +36,17 @@ from cops._util import file_lock
 from cops.data.io import write_depth_png, write_png
 from cops.data.ms2 import MS2_LIST_FILES, MS2_SEQUENCES, ms2_condition
 from cops.data.pseudo import cache_path, write_model_card
-from cops.data.scenes import Camera, cast, look_rotation, room_scene, street_scene
+from cops.data.scenes import Camera, Hit, cast, look_rotation, room_scene, street_scene
 from cops.data.sensors import (
     accumulated_gt,
     lidar_sweep,
+    nir_image,
     pseudo_depth,
     rgb_image,
     structured_light_gt,
     thermal_counts,
 )
-from cops.data.vivid import VIVID_SEQUENCES, vivid_condition
+from cops.data.vivid import VIVID_LISTS, VIVID_SEQUENCES, vivid_condition
 from cops.errors import DataError
 
 if TYPE_CHECKING:
@@ -59,7 +63,7 @@ __all__ = [
 ]
 
 #: Bumped whenever the generator's output changes; part of the marker.
-SYNTH_VERSION = 1
+SYNTH_VERSION = 2
 MARKER = "cops_synth.json"
 #: Model id of the emulated foundation model in the pseudo-depth cache.
 PSEUDO_MODEL_ID = "synthetic"
@@ -100,9 +104,9 @@ class SequencePlan:
 def allocate(preset: str, frames: int) -> list[SequencePlan]:
     """Spread ``frames`` over the splits (MS2: ~60% train, 10% val, 10% per test condition;
     ViViD: 60% train, 20% per test condition, val being part of the test sequences as in the
-    real protocol) and over each split's sequences. Every split gets at least 2 frames, so a
-    stride-1 split that drops its last frame is still non-empty; a small set uses only the
-    first sequences of a split."""
+    real protocol) and over each split's sequences. Every split, and every sequence, gets at
+    least 2 frames, so a stride-1 split that drops its last frame (MS2: of the split, ViViD: of
+    each sequence) is still non-empty; a small set uses only the first sequences of a split."""
     if frames < MIN_FRAMES:
         raise DataError(f"frames: {frames} is too few, expected at least {MIN_FRAMES}")
     share = _SPLIT_SHARE[preset]
@@ -114,7 +118,7 @@ def allocate(preset: str, frames: int) -> list[SequencePlan]:
     plans: list[SequencePlan] = []
     for split, n in counts.items():
         seqs = groups[split]
-        per_seq_min = 2 if preset == "ms2" else 1
+        per_seq_min = 2  # both loaders drop a last frame (ViViD: of every sequence)
         k = max(1, min(len(seqs), n // per_seq_min))
         sizes = [n // k + (1 if i < n % k else 0) for i in range(k)]
         for seq, m in zip(seqs[:k], sizes, strict=True):
@@ -147,16 +151,31 @@ _MS2_RIG = {
 _MS2_BASELINE_MM = {"thr": 300.0, "rgb": 250.0, "nir": 250.0}
 
 
-def ms2_calib(size: tuple[int, int]) -> dict[str, np.ndarray]:
-    """An MS2-style ``calib.npy`` dict (translations in mm, like the real one)."""
+def ms2_nir_size(size: tuple[int, int]) -> tuple[int, int]:
+    """The NIR (H, W) at MS2's own geometry: 1280x352 when the thermal image is 640x256."""
     h, w = size
-    rh, rw = ms2_rgb_size(size)
-    nh, nw = round(h * 352 / 256), round(w * 1280 / 640)
-    calib: dict[str, np.ndarray] = {
-        "K_thrL": _pinhole(h, w, 60.0, shift=(0.008, -0.012)),
-        "K_rgbL": _pinhole(rh, rw, 60.0, shift=(-0.006, 0.01)),
-        "K_nirL": _pinhole(nh, nw, 60.0, shift=(0.004, 0.006)),
-    }
+    return round(h * 352 / 256), round(w * 1280 / 640)
+
+
+def ms2_sizes(size: tuple[int, int]) -> dict[str, tuple[int, int]]:
+    """(H, W) of each MS2 camera folder (``thr``, ``rgb``, ``nir``) for a thermal ``size``."""
+    thr = (int(size[0]), int(size[1]))
+    return {"thr": thr, "rgb": ms2_rgb_size(size), "nir": ms2_nir_size(size)}
+
+
+def ms2_calib(size: tuple[int, int]) -> dict[str, np.ndarray]:
+    """An MS2-style ``calib.npy`` dict (translations in mm, like the real one).
+
+    Every pair is rectified: the right camera has the left one's K (``K_*R``, which only
+    third-party scripts read) and rotation I, shifted by the baseline along x.
+    """
+    sizes = ms2_sizes(size)
+    shifts = {"thr": (0.008, -0.012), "rgb": (-0.006, 0.01), "nir": (0.004, 0.006)}
+    calib: dict[str, np.ndarray] = {}
+    for cam in ("rgb", "nir", "thr"):
+        K = _pinhole(*sizes[cam], 60.0, shift=shifts[cam])
+        calib[f"K_{cam}L"] = K
+        calib[f"K_{cam}R"] = K.copy()
     for cam in ("rgb", "nir", "thr"):
         calib[f"R_{cam}R"] = np.eye(3)
         calib[f"T_{cam}R"] = np.array([[-_MS2_BASELINE_MM[cam]], [0.0], [0.0]])
@@ -167,19 +186,28 @@ def ms2_calib(size: tuple[int, int]) -> dict[str, np.ndarray]:
     return calib
 
 
+#: Real widths of MS2's cameras: the LiDAR sweep is projected at that geometry.
+_MS2_NATIVE_WIDTH = {"thr": 640, "rgb": 1224, "nir": 1280}
+_MS2_CACHE = {"thr": "thermal", "rgb": "rgb"}  # pseudo-depth runs on these images
+
+
+def ms2_pose(frame: int) -> np.ndarray:
+    """(4, 4) pose of every camera at ``frame`` in its own frame-0 coordinates: the car drives
+    1 m per frame along the optical axis without turning (``odom/<seq>/<cam>/<frame>.txt``)."""
+    pose = np.eye(4)
+    pose[2, 3] = float(frame)
+    return pose
+
+
 def _write_ms2_sequence(
     out: Path, plan: SequencePlan, size: tuple[int, int], seed: int, pseudo_dir: Path
 ) -> None:
-    h, w = size
     calib = ms2_calib(size)
+    sizes = ms2_sizes(size)
     seq_rng = np.random.default_rng([seed, 0, plan.index])
     scene = street_scene(seq_rng)
-    fpn = seq_rng.normal(0.0, 2.0, w)  # the thermal sensor's column pattern
+    fpn = seq_rng.normal(0.0, 2.0, size[1])  # the thermal sensor's column pattern
     lane = 1.8 + float(seq_rng.uniform(-0.2, 0.2))
-    cams = {
-        "thr": Camera(calib["K_thrL"], (h, w), np.zeros(3)),
-        "rgb": Camera(calib["K_rgbL"], ms2_rgb_size(size), np.zeros(3)),
-    }
     sync = out / "sync_data" / plan.name
     sync.mkdir(parents=True)
     np.save(sync / "calib.npy", np.array(calib, dtype=object), allow_pickle=True)
@@ -188,27 +216,50 @@ def _write_ms2_sequence(
         rng = np.random.default_rng([seed, 1, plan.index, f])
         stem = f"{f:06d}"
         s = scene.at(f)
-        for mod, cam0 in cams.items():
-            cam = cam0.moved(origin=roof + _MS2_RIG[mod] + np.array([0.0, 0.0, 1.0 * f]))
-            hit = cast(s, cam)
-            if mod == "thr":
-                img = thermal_counts(s, hit, cam, rng, condition=plan.condition, fixed_pattern=fpn)
-                modality = "thermal"
-            else:
-                img = rgb_image(
-                    s, hit, cam, rng, condition=plan.condition, frame=f, windscreen=True
-                )
-                modality = "rgb"
-            write_png(sync / mod / "img_left" / f"{stem}.png", img)
-            native = 640 if mod == "thr" else 1224  # MS2's real widths
-            sweep = lidar_sweep(hit, cam, rng, condition=plan.condition, native_width=native)
-            gt = accumulated_gt(hit, cam, sweep, rng, condition=plan.condition, max_range=80.0)
-            proj = out / "proj_depth" / plan.name / mod
-            write_depth_png(proj / "depth" / f"{stem}.png", sweep)
-            write_depth_png(proj / "depth_filtered" / f"{stem}.png", gt)
-            write_depth_png(proj / "depth_dense" / f"{stem}.png", hit.depth)
-            pseudo = pseudo_depth(hit, rng, max_depth=_PSEUDO_MAX["ms2"])
-            write_depth_png(cache_path(pseudo_dir, f"{plan.name}/{stem}", modality), pseudo)
+        for mod in ("thr", "rgb", "nir"):
+            left = roof + _MS2_RIG[mod] + np.array([0.0, 0.0, 1.0 * f])
+            baseline = -float(calib[f"T_{mod}R"][0, 0]) / 1000.0  # metres, right of the left
+            for side, origin in (("left", left), ("right", left + np.array([baseline, 0, 0]))):
+                cam = Camera(calib[f"K_{mod}{side[0].upper()}"], sizes[mod], origin)
+                hit = cast(s, cam)
+                if mod == "thr":
+                    img = thermal_counts(
+                        s, hit, cam, rng, condition=plan.condition, fixed_pattern=fpn
+                    )
+                else:
+                    render = rgb_image if mod == "rgb" else nir_image
+                    img = render(
+                        s, hit, cam, rng, condition=plan.condition, frame=f, windscreen=True
+                    )
+                write_png(sync / mod / f"img_{side}" / f"{stem}.png", img)
+                if side == "left":
+                    _write_ms2_depths(out, plan, mod, stem, hit, cam, rng, pseudo_dir)
+            odom = out / "odom" / plan.name / mod
+            odom.mkdir(parents=True, exist_ok=True)
+            np.savetxt(odom / f"{stem}.txt", ms2_pose(f), fmt="%.6f")
+
+
+def _write_ms2_depths(
+    out: Path,
+    plan: SequencePlan,
+    mod: str,
+    stem: str,
+    hit: Hit,
+    cam: Camera,
+    rng: np.random.Generator,
+    pseudo_dir: Path,
+) -> None:
+    """``proj_depth`` of the left camera of ``mod``, and its pseudo-depth cache entry."""
+    native = _MS2_NATIVE_WIDTH[mod]
+    sweep = lidar_sweep(hit, cam, rng, condition=plan.condition, native_width=native)
+    gt = accumulated_gt(hit, cam, sweep, rng, condition=plan.condition, max_range=80.0)
+    proj = out / "proj_depth" / plan.name / mod
+    write_depth_png(proj / "depth" / f"{stem}.png", sweep)
+    write_depth_png(proj / "depth_filtered" / f"{stem}.png", gt)
+    write_depth_png(proj / "depth_dense" / f"{stem}.png", hit.depth)
+    if mod in _MS2_CACHE:
+        pseudo = pseudo_depth(hit, rng, max_depth=_PSEUDO_MAX["ms2"])
+        write_depth_png(cache_path(pseudo_dir, f"{plan.name}/{stem}", _MS2_CACHE[mod]), pseudo)
 
 
 def _each_sequence(
@@ -255,9 +306,53 @@ def vivid_cameras(size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     return _pinhole(h, w, 45.0, shift=(0.01, -0.01)), _pinhole(h, w, 47.0, shift=(-0.01, 0.005))
 
 
+#: ViViD's sensors (thermal 640x512, RGB 640x480) over the prepared 320x256 images, (y, x):
+#: the preparation script resizes the images but saves the depth unresized.
+_VIVID_SENSOR = {"T": (512 / 256, 640 / 320), "RGB": (480 / 256, 640 / 320)}
+WELL_LIT = "indoor_robust_varying_well_lit"
+VARYING = "indoor_robust_varying"
+
+
+def vivid_sensor_size(size: tuple[int, int], mod: str) -> tuple[int, int]:
+    """(H, W) of ViViD's ``Depth_T`` (``mod="T"``) or ``Depth_RGB`` for a prepared ``size``."""
+    sy, sx = _VIVID_SENSOR[mod]
+    return round(size[0] * sy), round(size[1] * sx)
+
+
+def _sensor_K(K: np.ndarray, scale: tuple[float, float]) -> np.ndarray:
+    """The sensor's K from the prepared image's: the preparation script multiplies the first
+    two rows by the resize factor, so this divides them by it."""
+    Ks = K.copy()
+    Ks[0] *= scale[1]
+    Ks[1] *= scale[0]
+    return Ks
+
+
+def _strided(hit: Hit, step: int) -> Hit:
+    """What the camera with K / ``step`` sees: every ``step``-th ray of ``hit`` exactly."""
+    return Hit(**{f.name: np.ascontiguousarray(getattr(hit, f.name)[::step, ::step])
+                  for f in fields(Hit)})  # fmt: skip
+
+
+def _varying_frames(well_lit: int) -> tuple[int, list[int]]:
+    """Length of the varying-light sequence that holds ``well_lit`` well-lit frames, and
+    which they are (lights on for 3 frames, off for 3)."""
+    lit: list[int] = []
+    f = 0
+    while len(lit) < well_lit:
+        if (f // 3) % 2 == 0:
+            lit.append(f)
+        f += 1
+    return lit[-1] + 1, lit
+
+
 def _write_vivid_sequence(
     out: Path, plan: SequencePlan, size: tuple[int, int], seed: int, pseudo_dir: Path
 ) -> None:
+    lit: list[int] | None = None
+    if plan.name == WELL_LIT:  # written as the preparation script does: a copy of the lit
+        n, lit = _varying_frames(plan.frames)  # frames of the varying-light sequence
+        plan = SequencePlan(VARYING, n, "varying", plan.index)
     h, w = size
     K_t, K_rgb = vivid_cameras(size)
     seq_rng = np.random.default_rng([seed, 0, plan.index])
@@ -277,6 +372,9 @@ def _write_vivid_sequence(
     for f in range(plan.frames):
         rng = np.random.default_rng([seed, 1, plan.index, f])
         stem = f"{f:06d}"
+        condition = plan.condition
+        if condition == "varying":
+            condition = "bright" if (f // 3) % 2 == 0 else "dark"
         t = 2 * np.pi * f
         R = look_rotation(
             yaw=amp * np.sin(t / 30 + phase[0]), pitch=0.12 + 0.3 * amp * np.sin(t / 17)
@@ -290,17 +388,19 @@ def _write_vivid_sequence(
         )
         for mod, K in (("T", K_t), ("RGB", K_rgb)):
             o = origin if mod == "T" else origin + R @ _VIVID_RGB_OFFSET
+            sensor = Camera(_sensor_K(K, _VIVID_SENSOR[mod]), vivid_sensor_size(size, mod), o, R)
             cam = Camera(K, (h, w), o, R)
-            hit = cast(scene, cam)
+            full = cast(scene, sensor)  # the depth camera's view, at the sensor resolution
+            # Thermal: the sensor is exactly twice the image, so the image's rays are every
+            # other sensor ray; RGB's 480 -> 256 rows are not, so it is cast again.
+            hit = _strided(full, 2) if mod == "T" else cast(scene, cam)
             if mod == "T":
-                img = thermal_counts(
-                    scene, hit, cam, rng, condition=plan.condition, fixed_pattern=fpn
-                )
+                img = thermal_counts(scene, hit, cam, rng, condition=condition, fixed_pattern=fpn)
                 write_png(root / "Thermal" / f"{stem}.png", img)
             else:
-                img = rgb_image(scene, hit, cam, rng, condition=plan.condition, frame=f)
+                img = rgb_image(scene, hit, cam, rng, condition=condition, frame=f)
                 write_png(root / "RGB" / f"{stem}.png", img)
-            gt = structured_light_gt(hit, rng, max_range=10.0)
+            gt = structured_light_gt(full, rng, max_range=10.0)
             np.save(root / f"Depth_{mod}" / f"{stem}.npy", gt)
             dense = np.where(np.isfinite(hit.depth), hit.depth, 0.0).astype(np.float32)
             np.save(root / f"Depth_{mod}_dense" / f"{stem}.npy", dense)
@@ -308,13 +408,38 @@ def _write_vivid_sequence(
             modality = "thermal" if mod == "T" else "rgb"
             write_depth_png(cache_path(pseudo_dir, f"{plan.name}/{stem}", modality), pseudo)
             poses[mod].append(np.hstack([R, o[:, None]]).ravel())
-    np.savetxt(root / "poses_T.txt", np.array(poses["T"]))
-    np.savetxt(root / "poses_RGB.txt", np.array(poses["RGB"]))
+    np.savetxt(root / "poses_T.txt", np.array(poses["T"]), fmt="%.6e")
+    np.savetxt(root / "poses_RGB.txt", np.array(poses["RGB"]), fmt="%.6e")
+    if lit is not None:
+        _copy_well_lit(out, lit, pseudo_dir)
+
+
+def _copy_well_lit(out: Path, frames: list[int], pseudo_dir: Path) -> None:
+    """``indoor_robust_varying_well_lit``: the lit frames' images and depth, copied under
+    their own names, with no calibration or poses (``prepare_train_data_VIVID.py``)."""
+    src, dst = out / VARYING, out / WELL_LIT
+    folders = {"Thermal": ".png", "RGB": ".png", "Depth_T": ".npy", "Depth_RGB": ".npy"}
+    folders |= {"Depth_T_dense": ".npy", "Depth_RGB_dense": ".npy"}
+    for sub, ext in folders.items():
+        (dst / sub).mkdir(parents=True)
+        for f in frames:
+            shutil.copyfile(src / sub / f"{f:06d}{ext}", dst / sub / f"{f:06d}{ext}")
+    for f in frames:
+        for modality in ("thermal", "rgb"):
+            a = cache_path(pseudo_dir, f"{VARYING}/{f:06d}", modality)
+            b = cache_path(pseudo_dir, f"{WELL_LIT}/{f:06d}", modality)
+            b.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(a, b)
 
 
 def _write_vivid(out: Path, plans: list[SequencePlan], size: tuple[int, int], seed: int) -> None:
     pseudo_dir = out / "pseudo_depth" / PSEUDO_MODEL_ID
     _each_sequence(_write_vivid_sequence, out, plans, size, seed)
+    # The split files of the preparation script, listing only the sequences written (a
+    # small set fills the first sequences of each split); no outdoor sequence is written.
+    written = {p.name for p in out.iterdir() if p.is_dir()}
+    for name, official in VIVID_LISTS.items():
+        (out / name).write_text("".join(f"{s}\n" for s in official if s in written))
     write_model_card(
         pseudo_dir,
         model_id=PSEUDO_MODEL_ID,

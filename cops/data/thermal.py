@@ -22,6 +22,7 @@ __all__ = [
     "IMAGENET_MEAN",
     "IMAGENET_STD",
     "PLANCK",
+    "RGB_NORMS",
     "THERMAL_MEAN",
     "THERMAL_SCALE",
     "THERMAL_STD",
@@ -43,6 +44,13 @@ THERMAL_SCALE = float(2**14)
 THERMAL_MEAN, THERMAL_STD = 0.45, 0.225
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+#: RGB normalisations (``data.rgb_norm``), mean and std per channel after ``/255``:
+#: ``official`` = SupDepth4Thermal's ``custom_transforms.Normalize`` (0.45, 0.225 on every
+#: channel, as for thermal); ``imagenet`` = the ImageNet statistics.
+RGB_NORMS: dict[str, tuple[np.ndarray, np.ndarray]] = {
+    "official": (np.full(3, THERMAL_MEAN, np.float32), np.full(3, THERMAL_STD, np.float32)),
+    "imagenet": (IMAGENET_MEAN, IMAGENET_STD),
+}
 
 
 def raw_to_celsius(raw: np.ndarray) -> np.ndarray:
@@ -116,7 +124,11 @@ def normalize_thermal(x01: np.ndarray) -> np.ndarray:
     return np.repeat(x[None], 3, axis=0)
 
 
-def normalize_rgb(rgb: np.ndarray) -> np.ndarray:
-    """(H, W, 3) RGB in [0, 255] -> (3, H, W): ``/255`` then ImageNet mean/std."""
+def normalize_rgb(rgb: np.ndarray, *, norm: str = "official") -> np.ndarray:
+    """(H, W, 3) RGB in [0, 255] -> (3, H, W): ``/255`` then the mean/std of ``RGB_NORMS[norm]``
+    (``official``: 0.45 / 0.225, SupDepth4Thermal's; ``imagenet``)."""
+    if norm not in RGB_NORMS:
+        raise ValueError(f"unknown RGB normalisation {norm!r}; expected one of {list(RGB_NORMS)}")
+    mean, std = RGB_NORMS[norm]
     x = rgb.astype(np.float32) / 255.0
-    return ((x - IMAGENET_MEAN) / IMAGENET_STD).transpose(2, 0, 1).copy()
+    return ((x - mean) / std).transpose(2, 0, 1).copy()

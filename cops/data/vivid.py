@@ -1,20 +1,28 @@
-"""ViViD indoor (Lee et al., RA-L 2022) in the Shin group's prepared layout.
+"""ViViD indoor (Lee et al., "ViViD: Vision for Visibility Dataset", ICRA 2019 workshop) in
+the Shin group's prepared layout.
 
-Layout (``prepare_train_data_VIVID.py``; docs/datasets.md §2; only what cops reads)::
+The sequence names (``indoor_robust_dark``, ...) and this layout are the original ViViD's, as
+ThermalMonoDepth's ``prepare_train_data_VIVID.py`` writes it; ViViD++ (Lee et al., RA-L 2022)
+is a later, larger release that these loaders do not read (docs/datasets.md §2).
 
+Layout (docs/datasets.md §2; only what cops reads)::
+
+    <root>/train_indoor.txt, val_indoor.txt, test_indoor.txt (+ _outdoor)   split files
     <root>/<seq>/Thermal/*.png        uint16 raw counts, 1 channel, 320x256
-    <root>/<seq>/RGB/*.png            uint8, 3 channels
-    <root>/<seq>/Depth_T/*.npy        float metres (no x256 scale), on the thermal view
-    <root>/<seq>/Depth_RGB/*.npy      the same on the RGB view
+    <root>/<seq>/RGB/*.png            uint8, 3 channels, 320x256
+    <root>/<seq>/Depth_T/*.npy        float metres (no x256 scale), unresized: 640x512
+    <root>/<seq>/Depth_RGB/*.npy      the same on the RGB view: 640x480
     <root>/<seq>/cam_T.txt, cam_RGB.txt   3x3 K of the resized images
     <root>/<seq>/Depth_T_dense/*.npy, Depth_RGB_dense/*.npy   dense GT (synthetic sets only)
 
 Splits are fixed groups of sequences (the authors' test scripts). Sequences missing on disk
-are skipped with a warning; a split with none present is an error. The sparse input is 500 GT
-pixels drawn at random after augmentation: freshly each time in training, seeded by the index
-in evaluation so that every evaluation sees the same points (NLSPN/CompletionFormer's NYU
-sampler). A GT stored at another resolution than the image is resampled to the image grid
-with nearest neighbour.
+are skipped with a warning; a split with none present is an error. The stride runs over each
+sequence and drops its last frame (``imgs[0:-1:step]``, SupDepth4Thermal's ViViD loader;
+train 1, val 3, test 1). The sparse input is 500 GT pixels drawn at random after
+augmentation: freshly each time in training, seeded by the index in evaluation so that every
+evaluation sees the same points (NLSPN/CompletionFormer's NYU sampler). The GT is resampled
+to the image grid with nearest neighbour for ``gt``; evaluation splits also carry it as
+stored (``gt_native``), and the metrics upsample the prediction to it.
 """
 
 from __future__ import annotations
@@ -33,8 +41,10 @@ from cops.data.transforms import Frame
 from cops.errors import ConfigError, DataError
 
 __all__ = [
+    "VIVID_LISTS",
     "VIVID_SEQUENCES",
     "VIVID_SPARSE_POINTS",
+    "VIVID_STEPS",
     "ViViDDataset",
     "vivid_condition",
     "vivid_frames",
@@ -55,6 +65,23 @@ VIVID_SEQUENCES: dict[str, tuple[str, ...]] = {
     "test_bright": ("indoor_aggresive_local", "indoor_robust_varying_well_lit"),
     "test_dark": ("indoor_robust_dark", "indoor_unstable_dark", "indoor_aggresive_dark"),
 }
+#: The split files of the preparation script -> the sequences they list, in order.
+VIVID_LISTS: dict[str, tuple[str, ...]] = {
+    "train_indoor.txt": VIVID_SEQUENCES["train"],
+    "val_indoor.txt": VIVID_SEQUENCES["val"],
+    "test_indoor.txt": (
+        "indoor_robust_dark",
+        "indoor_robust_varying",
+        "indoor_aggresive_dark",
+        "indoor_unstable_dark",
+        "indoor_aggresive_local",
+    ),
+    "train_outdoor.txt": ("outdoor_robust_day1", "outdoor_robust_day2"),
+    "val_outdoor.txt": ("outdoor_robust_night1",),
+    "test_outdoor.txt": ("outdoor_robust_night1", "outdoor_robust_night2"),
+}
+#: Official per-split strides (SupDepth4Thermal base config, ViViD section).
+VIVID_STEPS = {"train": 1, "val": 3, "test_bright": 1, "test_dark": 1}
 VIVID_SPARSE_POINTS = 500
 _MOD = {"thermal": ("Thermal", "Depth_T", "cam_T.txt"), "rgb": ("RGB", "Depth_RGB", "cam_RGB.txt")}
 
@@ -94,6 +121,15 @@ def vivid_frames(
     return refs, stems
 
 
+def cam_path(root: Path, seq: str, name: str) -> Path:
+    """``<seq>/<name>``; the well-lit copy of a sequence has none and uses its source's
+    (``prepare_train_data_VIVID.py`` copies only images and depth into it)."""
+    path = root / seq / name
+    if not path.is_file() and seq.endswith("_well_lit"):
+        return root / seq.removesuffix("_well_lit") / name
+    return path
+
+
 def read_cam(path: Path) -> np.ndarray:
     """A 3x3 K from a whitespace-separated text file."""
     if not path.is_file():
@@ -113,7 +149,10 @@ class ViViDDataset(DepthDataset):
     Args:
         root: the prepared ViViD root (one folder per sequence).
         split: train, val, test_bright, test_dark.
-        sample_step: stride over the concatenated frame list; None = 1 (every frame).
+        sample_step: stride within each sequence, dropping its last frame; None = the
+            official per-split stride (``VIVID_STEPS``).
+        eval_resolution: ``gt`` (evaluation splits carry ``gt_native``, the GT as stored) or
+            ``image`` (only the GT resampled to the image grid).
         Other arguments as ``DepthDataset``.
     """
 
@@ -132,10 +171,19 @@ class ViViDDataset(DepthDataset):
         seed: int = 0,
         thermal_clip: str = "image",
         thermal_rearrange: bool = False,
+        rgb_norm: str = "official",
+        eval_resolution: str = "gt",
     ) -> None:
         root = Path(root)
         all_refs, stems = vivid_frames(root, split, modality)
-        refs = stride(all_refs, sample_step or 1, drop_last=False)
+        step = sample_step or VIVID_STEPS[split]
+        refs = [r for seq in stems for r in stride([x for x in all_refs if x.sequence == seq],
+                                                   step, drop_last=True)]  # fmt: skip
+        if not refs:
+            raise DataError(
+                f"{root}: split {split} has no frames at sample_step {step} "
+                f"({len(all_refs)} frames; the stride drops each sequence's last one)"
+            )
         super().__init__(
             root=root,
             split=split,
@@ -149,9 +197,11 @@ class ViViDDataset(DepthDataset):
             seed=seed,
             thermal_clip=thermal_clip,
             thermal_rearrange=thermal_rearrange,
+            rgb_norm=rgb_norm,
         )
+        self.eval_resolution = eval_resolution
         self._image_dir, self._depth_dir, cam = _MOD[modality]
-        self._K = {seq: read_cam(root / seq / cam) for seq in stems}
+        self._K = {seq: read_cam(cam_path(root, seq, cam)) for seq in stems}
         self._dense = {seq: (root / seq / f"{self._depth_dir}_dense").is_dir() for seq in stems}
 
     def image_path(self, ref: FrameRef) -> Path:
@@ -166,7 +216,10 @@ class ViViDDataset(DepthDataset):
 
     def _read_depths(self, ref: FrameRef, shape: tuple[int, int]) -> dict[str, np.ndarray]:
         ctx = self.context(ref)
-        out = {"gt": _to_grid(read_depth_npy(self.depth_path(ref), context=ctx), shape)}
+        stored = read_depth_npy(self.depth_path(ref), context=ctx)
+        out = {"gt": _to_grid(stored, shape)}
+        if not self.train and self.eval_resolution == "gt" and stored.shape != shape:
+            out["gt_native"] = stored  # evaluated at its own resolution (docs/datasets.md §6)
         if self._dense[ref.sequence]:
             dense = read_depth_npy(self.depth_path(ref, dense=True), context=ctx)
             out["gt_dense"] = _to_grid(dense, shape)

@@ -3,6 +3,11 @@
 ``NETWORKS`` maps a name to a keyword-only builder ``build_x(*, size="paper", **options)`` that
 returns a ``DepthNetwork``. ``build_network`` validates the name and the options and says
 which ones are valid. Every network follows the ``NetOutput`` contract (``cops.networks.base``).
+
+``predict_depth(network, batch, flip=...)`` is how a trained network is applied at test time
+(``cops.networks.testtime``: the flip augmentation); the networks whose official code starts
+from ImageNet weights take ``pretrained: PATH``, a local torchvision / timm ResNet file
+(``cops.networks.pretrained``).
 """
 
 from __future__ import annotations
@@ -22,8 +27,17 @@ from cops.networks.guidenet import build_guidenet
 from cops.networks.lrru import build_lrru
 from cops.networks.nlspn import build_nlspn
 from cops.networks.s2d import build_s2d
+from cops.networks.testtime import predict_depth
 
-__all__ = ["NETWORKS", "SIZES", "DepthNetwork", "NetOutput", "build_network", "unknown_option"]
+__all__ = [
+    "NETWORKS",
+    "SIZES",
+    "DepthNetwork",
+    "NetOutput",
+    "build_network",
+    "predict_depth",
+    "unknown_option",
+]
 
 SIZES: tuple[str, ...] = ("paper", "small", "tiny")
 

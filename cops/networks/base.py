@@ -12,12 +12,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from cops.data.batch import Batch
+
+if TYPE_CHECKING:
+    from cops.networks.pretrained import PretrainedReport
 
 __all__ = ["DepthNetwork", "NetOutput", "crop_to", "pad_to_multiple"]
 
@@ -72,6 +75,17 @@ class DepthNetwork(nn.Module):
     stride: ClassVar[int] = 1
     unused_parameters: ClassVar[Mapping[str, str]] = {}
     guidance_channels: int
+    #: Whether the official test code averages in a left-right flipped pass (GuideNet's
+    #: ``tta: true``); ``cops.networks.predict_depth(flip=None)`` follows it.
+    official_test_flip: ClassVar[bool] = False
+    #: What ``network.options.pretrained`` loaded (``cops.networks.pretrained``), else None.
+    pretrained_report: PretrainedReport | None = None
+
+    def test_time_options(self) -> dict[str, Any]:
+        """The options that change only the evaluation-mode forward (e.g. NLSPN's
+        ``preserve_input``), resolved, so that a run records them even when left at their
+        default. Empty for most networks."""
+        return {}
 
     def forward(self, batch: Batch) -> NetOutput:
         image: Tensor = batch["image"]  # (B, 3, H, W)

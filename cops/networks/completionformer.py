@@ -33,17 +33,23 @@ parameter names here mirror so that official encoder weights load by name:
 Guidance feature for COPS: ``gd_fd1``, the 64-channel (paper size) output of ``gd_dec1``.
 
 Differences from the official code:
-- DCNv2 CUDA op -> ``grid_sample`` (via ``NLSPNPropagation``). That class samples each
-  neighbour's confidence where the neighbour is read (p + p_k + dp_k, NLSPN's ``--legacy``
-  convention, see ``cops.networks.nlspn``); the official CompletionFormer uses the non-legacy
-  p + dp_k. The offsets/affinity conv, gamma and normalisation are the same.
+- DCNv2 CUDA op -> ``grid_sample`` (via ``NLSPNPropagation``). Each neighbour's confidence is
+  sampled at p + dp_k as in the official ``nlspn_module`` (``confidence_at="official"``, the
+  default); ``confidence_at="neighbour"`` samples it where the neighbour is read,
+  p + p_k + dp_k (see ``cops.networks.nlspn``). The offsets/affinity conv, gamma and
+  normalisation are the same. ``preserve_input`` is off by default, in training and testing,
+  as the official commands have it.
 - Attention uses ``F.scaled_dot_product_attention`` (the same softmax(q k^T / sqrt(d)) v).
 - Positional embeddings are resized whenever the token grid differs from the learnt one
   (the official test compares every stage with stage 1's token count, which only matters at
   inputs of about 448 x 448 and above).
 - No ImageNet weights are bundled: the model trains from scratch (torchvision's ResNet init
   for the embedding layers, the official trunc-normal init elsewhere) unless ``pretrained``
-  names a local file (``load_encoder_weights``).
+  names a local file: a torchvision / timm ResNet-34 file gives ``embed_layer1/2`` (its
+  ``layer1``/``layer2``, as the official ``get_resnet34``; ``cops.networks.pretrained``), a
+  whole-encoder file goes through ``load_encoder_weights``. The official PVT-Small ImageNet
+  weights (``pvt.pth``) have no local stand-in here: the official code loads them with
+  ``strict=False`` into blocks that are mostly not PVT's (see ``load_encoder_weights``).
 
 Sizes: ``paper`` is the official PVT-Small configuration (83.5M parameters). ``small`` halves
 every width (32-256). ``tiny`` (docs/networks.md §1.3): dims (16, 32, 64, 128), one block per
@@ -61,8 +67,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from cops.errors import ConfigError
 from cops.networks.base import DepthNetwork, NetOutput
 from cops.networks.nlspn import NLSPNPropagation
+from cops.networks.pretrained import apply_pretrained, expand_path, read_state_dict
 from cops.networks.resnet import conv_bn_relu, make_layer
 
 __all__ = [
@@ -422,7 +430,12 @@ class CompletionFormer(DepthNetwork):
     """
 
     def __init__(
-        self, cfg: FormerConfig, *, prop_time: int | None = None, preserve_input: bool = False
+        self,
+        cfg: FormerConfig,
+        *,
+        prop_time: int | None = None,
+        preserve_input: bool | str = False,
+        confidence_at: str = "official",
     ) -> None:
         super().__init__()
         self.cfg = cfg
@@ -434,10 +447,14 @@ class CompletionFormer(DepthNetwork):
             affinity="TGASS",
             gamma=0.5,
             conf_prop=True,
+            confidence_at=confidence_at,
             aff_scale=100.0,
             preserve_input=preserve_input,
         )
         self.guidance_channels = cfg.head
+
+    def test_time_options(self) -> dict[str, object]:
+        return {"preserve_input": self.prop_layer.preserve_input}
 
     def _forward(self, image: Tensor, sparse: Tensor, K: Tensor | None) -> NetOutput:
         init, guide, confidence, gd_fd1 = self.backbone(image, sparse)
@@ -537,7 +554,8 @@ def build_completionformer(
     *,
     size: str = "paper",
     prop_time: int | None = None,
-    preserve_input: bool = False,
+    preserve_input: bool | str = False,
+    confidence_at: str = "official",
     pretrained: str | None = None,
 ) -> CompletionFormer:
     """Build CompletionFormer.
@@ -545,12 +563,31 @@ def build_completionformer(
     Args:
         size: ``paper`` (PVT-Small, 83.5M), ``small`` (half widths) or ``tiny``.
         prop_time: NLSPN iterations; None = the size's (6; tiny 2).
-        preserve_input: reset the sparse points before every iteration (official: off).
-        pretrained: path to encoder weights (``load_encoder_weights``); None = from scratch.
+        preserve_input: reset the sparse points before every iteration: "never" / False
+            (official, training and testing), "test" or "always" / True.
+        confidence_at: "official" (p + dp_k) or "neighbour" (p + p_k + dp_k).
+        pretrained: a torchvision / timm ResNet-34 file (its ``layer1``/``layer2`` become
+            ``embed_layer1/2``, with a ``pretrained_report``), or whole-encoder weights
+            (``load_encoder_weights``); None = from scratch.
     """
     if size not in CFG:
         raise ValueError(f"network completionformer: unknown size {size!r}; expected {list(CFG)}")
-    net = CompletionFormer(CFG[size], prop_time=prop_time, preserve_input=preserve_input)
+    net = CompletionFormer(
+        CFG[size], prop_time=prop_time, preserve_input=preserve_input, confidence_at=confidence_at
+    )
     if pretrained is not None:
+        pretrained = expand_path(pretrained)
+    if pretrained is not None and _is_resnet_file(pretrained):
+        apply_pretrained(net, "completionformer", pretrained)
+    elif pretrained is not None:
         load_encoder_weights(net.backbone.former, pretrained)
     return net
+
+
+def _is_resnet_file(path: str) -> bool:
+    # A torchvision / timm ResNet (its stem and first block), not an encoder checkpoint.
+    try:
+        state = read_state_dict(path, network="completionformer")
+    except ConfigError:
+        return False  # load_encoder_weights says what is wrong with it
+    return "conv1.weight" in state and "layer1.0.conv1.weight" in state

@@ -24,7 +24,11 @@ How it differs from the official code (XinJCheng/CSPN ``Affinity_Propagate``, Re
   kappa_{i,j}(a, b). For a learned conv output this is a one-pixel shift of each channel;
   like the official zero padding, a neighbour outside the image gets weight 0 and is left
   out of the normalisation (instead of pulling the border towards 0 m);
-- a 1e-8 guards the normalisation against an all-zero affinity; the official has none.
+- a 1e-8 guards the normalisation against an all-zero affinity; the official has none;
+- ImageNet weights: the official ResNet-50 starts from ImageNet; ``pretrained`` copies a local
+  torchvision / timm ResNet-34 (or -18, with ``backbone="resnet18"``) file's ``layer1``-
+  ``layer4`` into our BasicBlock stages (``cops.networks.pretrained``). A ResNet-50 file does
+  not fit them (bottleneck blocks) and is refused with the first mismatching key.
 
 Guidance feature for COPS: ``gd_fd1``, the affinity head's 64-channel (paper size)
 full-resolution feature, as for NLSPN. The output is the last step's depth (no clamp, as the
@@ -45,6 +49,7 @@ from cops.networks.nlspn_backbone import (
     backbone_layers,
 )
 from cops.networks.ops import local_conv
+from cops.networks.pretrained import apply_pretrained
 
 __all__ = ["CSPN", "build_cspn", "cspn_affinity", "cspn_step"]
 
@@ -136,6 +141,7 @@ def build_cspn(
     backbone: str | None = None,
     prop_time: int | None = None,
     replace_sparse: bool = True,
+    pretrained: str | None = None,
 ) -> CSPN:
     """CSPN (the documented simplification) at ``size``.
 
@@ -146,12 +152,16 @@ def build_cspn(
         backbone: "resnet34" | "resnet18"; None = the size's default.
         prop_time: propagation steps; None = the size's default.
         replace_sparse: reset LiDAR pixels to the measured depth after every step.
+        pretrained: a local torchvision / timm ResNet-34/18 file for ``layer1``-``layer4``;
+            None = from scratch.
     """
     if size not in BACKBONE_WIDTHS:
         raise ValueError(f"size must be one of {sorted(BACKBONE_WIDTHS)}, got {size!r}")
-    return CSPN(
+    net = CSPN(
         layers=backbone_layers(backbone, size),
         widths=BACKBONE_WIDTHS[size],
         prop_time=PROP_TIME[size] if prop_time is None else prop_time,
         replace_sparse=replace_sparse,
     )
+    apply_pretrained(net, "cspn", pretrained)
+    return net

@@ -28,10 +28,19 @@ the first block to 0.5 at the last (``se_resnet34_StoDepth_lineardecay``). In tr
 residual branch of a block is kept or dropped for the whole batch, as officially; in
 evaluation it is scaled by its survival probability, so eval is deterministic.
 
+Activations: ReLU everywhere outside the ResNet blocks (stems, ``conv6``, decoder, the head's
+first conv), as the official ``DySPN/common.py`` (its LeakyReLU(0.2) line is commented out);
+the shared backbone is built with ``leaky=None`` for that.
+
+ImageNet weights: the official default loads torchvision's ResNet-34 into the SE stages with
+``strict=False``; ``pretrained`` names that file locally (``cops.networks.pretrained``):
+``layer1``-``layer4`` are copied, the squeeze-excitation layers keep their initialisation.
+
 Differences from the official code: the residual branch is always computed and multiplied by
 the 0/1 draw (the official skips it; the result is the same, but every parameter stays in the
-autograd graph and no host sync is needed); no ImageNet weights; the head's channel order is
-the official one (48 affinities, 4T attention, confidence, initial depth).
+autograd graph and no host sync is needed); without ``pretrained`` the encoder starts from
+scratch; the head's channel order is the official one (48 affinities, 4T attention,
+confidence, initial depth).
 
 Guidance feature for COPS: ``gd_fd1``, the head's 64-channel (paper size) full-resolution
 feature. The output is the last iteration's depth after replacement, unclamped (official).
@@ -53,6 +62,7 @@ from cops.networks.nlspn_backbone import (
     NLSPNBackbone,
     backbone_layers,
 )
+from cops.networks.pretrained import apply_pretrained
 
 __all__ = [
     "RINGS",
@@ -267,10 +277,13 @@ class DySPN(DepthNetwork):
             raise ValueError(f"survival must be in (0, 1], got {survival}")
         c0 = widths[0]
         self.backbone = NLSPNBackbone(
-            layers=layers, widths=widths, make_stage=_LinearDecayStages(layers, survival)
+            layers=layers,
+            widths=widths,
+            make_stage=_LinearDecayStages(layers, survival),
+            leaky=None,  # the official DySPN uses ReLU (module docstring)
         )
         # One head packs: 48 affinities | 4T attention | confidence | initial depth.
-        self.gd_head = DecoderHead(c0, c0, N_AFF + 4 * prop_time + 2)
+        self.gd_head = DecoderHead(c0, c0, N_AFF + 4 * prop_time + 2, leaky=None)
         self.prop = DySPNPropagation(prop_time)
         self.guidance_channels = c0
 
@@ -302,6 +315,7 @@ def build_dyspn(
     backbone: str | None = None,
     prop_time: int | None = None,
     survival: float = 0.5,
+    pretrained: str | None = None,
 ) -> DySPN:
     """DySPN (AAAI naive 7x7) at ``size`` (paper: SE-ResNet-34, 6 iterations, 26.8M).
 
@@ -313,12 +327,16 @@ def build_dyspn(
         prop_time: iterations T; None = the size's default.
         survival: survival probability of the last block (official 0.5; 1.0 = no stochastic
             depth).
+        pretrained: a local torchvision / timm ResNet-34 (or -18) file for ``layer1``-``layer4``
+            (the official default loads ImageNet weights); None = from scratch.
     """
     if size not in BACKBONE_WIDTHS:
         raise ValueError(f"size must be one of {sorted(BACKBONE_WIDTHS)}, got {size!r}")
-    return DySPN(
+    net = DySPN(
         layers=backbone_layers(backbone, size),
         widths=BACKBONE_WIDTHS[size],
         prop_time=PROP_TIME[size] if prop_time is None else prop_time,
         survival=survival,
     )
+    apply_pretrained(net, "dyspn", pretrained, own=(".se.",))
+    return net

@@ -57,6 +57,12 @@ Differences from the official code:
   the official one as an option. The official recipe: AdamW lr 1e-3, wd 0.05, MultiStepLR at
   epochs 5/10/15 (gamma 0.5), 20 epochs, batch 8.
 
+Test time: the official ``test.py`` runs with ``tta: true`` (both configs), averaging in a
+left-right flipped pass; ``official_test_flip`` makes that the default of
+``cops.networks.predict_depth`` (``network.test_flip: null``). No ImageNet weights: the official
+trains from scratch and its encoder is not an ImageNet ResNet, so there is no ``pretrained``
+(docs/networks.md §1.7).
+
 Sizes: ``paper`` bc 16, blocks (2, 2, 2, 2, 2); ``small`` bc 8, same blocks; ``tiny`` bc 3, one
 block per stage (1.3M parameters for GN; bc 4 would be 2.4M, over the 2M tiny budget, because
 the guided convs' kernel generators grow as 9C^2 and their mixing heads as C^3).
@@ -187,6 +193,7 @@ class GuideNet(DepthNetwork):
     """
 
     stride = 32
+    official_test_flip = True  # the official test.py runs with tta: true (GN.yaml, GNS.yaml)
 
     def __init__(self, *, bc: int, blocks: tuple[int, ...], weight_ks: int) -> None:
         super().__init__()

@@ -17,16 +17,31 @@ Offset convention (``cops.networks.ops``): ``offsets[:, j]`` is (dy, dx) in pixe
 point j of the 3x3 grid in row-major order (the centre j = 4 is fixed at zero), so neighbour j
 is read at p + p_j + dp_j, exactly as the official DCNv2 call does.
 
-Confidence convention: the confidence of neighbour j is sampled at the same point its depth is
-read from, p + p_j + dp_j (offsets detached). This is the official ``--legacy`` path used by the
-released ECCV models and the consistent choice argued in NLSPN_ECCV20 issue #46. The official
-default (and CompletionFormer) samples it at p + dp_j, leaving out the grid position p_j, which
-weights each neighbour by the confidence of a pixel it does not read.
+Confidence convention (``confidence_at``; offsets detached either way):
+
+- ``"official"`` (the default): the official code's default path samples neighbour j's
+  confidence with a 1x1 deformable conv at p + dp_j, i.e. without the grid position p_j, so a
+  neighbour is weighted by the confidence of a pixel near p rather than of the one it reads.
+  CompletionFormer's ``nlspn_module`` does the same.
+- ``"neighbour"``: at the point its depth is read from, p + p_j + dp_j. This is what the
+  official ``--legacy`` flag means to do, but not what it does: there ``offset_tmp`` is a view
+  of ``offset`` (``.detach()`` shares storage), so its in-place ``+ p_j`` also shifts the
+  offsets the propagation then uses (NLSPN_ECCV20 issue #46); that side effect is not
+  reproduced here.
+
+Input preservation (``preserve_input``): before every iteration, pixels with sparse depth are
+reset to it. The official flag is off in the training commands and on in the test commands of
+the released models, so ``"test"`` (the default) applies it in evaluation mode only;
+``"always"`` / True and ``"never"`` / False are the other choices.
 
 Differences from the official code: the DCNv2 CUDA op is replaced by ``grid_sample``
 (``cops.networks.ops.sample_grid``) and the fixed centre tap is applied directly instead of
-being sampled; no ImageNet weights (``--from_scratch``); the offsets and affinities are
-computed once per forward, as in the official code.
+being sampled; ImageNet weights come from a local file (``pretrained``,
+``cops.networks.pretrained``: ``layer1``-``layer4``, the stems keep their own initialisation),
+otherwise the run is the official ``--from_scratch``; the offsets and affinities are computed
+once per forward, as in the official code. The init-depth head ends in LeakyReLU(0.2), as the
+official ``id_dec0 = conv_bn_relu(..., relu=True)`` does, so the initial depth can be negative
+before propagation; the final clamp removes negative depth.
 
 Guidance feature for COPS: ``gd_fd1``, the 64-channel (paper size) output of the guidance
 head's first conv, the last full-resolution decoder feature before the 8-channel guidance.
@@ -48,21 +63,31 @@ from cops.networks.nlspn_backbone import (
     backbone_layers,
 )
 from cops.networks.ops import deformable_grid, kernel_points, sample_grid
+from cops.networks.pretrained import apply_pretrained
 
 __all__ = [
     "AFFINITIES",
+    "CONFIDENCE_AT",
     "NLSPN",
+    "PRESERVE_INPUT",
     "NLSPNPropagation",
     "PropagationOutput",
     "build_nlspn",
     "neighbour_grid",
     "nlspn_affinity",
+    "preserve_mode",
     "propagate_once",
 ]
 
 #: The official affinity normalisations (paper Table 1): AS (abs-sum), ASS (abs-sum, only when
 #: above 1), TC (tanh / fixed 8), TGASS (tanh / learnable gamma, then ASS).
 AFFINITIES: tuple[str, ...] = ("AS", "ASS", "TC", "TGASS")
+
+#: Where a neighbour's confidence is sampled (module docstring): p + dp_j or p + p_j + dp_j.
+CONFIDENCE_AT: tuple[str, ...] = ("official", "neighbour")
+
+#: When sparse pixels are reset before each iteration: never, in evaluation mode, always.
+PRESERVE_INPUT: tuple[str, ...] = ("never", "test", "always")
 
 #: Propagation iterations per size (official default 18).
 PROP_TIME: dict[str, int] = {"paper": 18, "small": 18, "tiny": 3}
@@ -106,6 +131,17 @@ def nlspn_affinity(
     centre = 1.0 - aff.sum(dim=1, keepdim=True)  # (B, 1, H, W)
     half = aff.shape[1] // 2
     return torch.cat((aff[:, :half], centre, aff[:, half:]), dim=1)  # (B, N + 1, H, W)
+
+
+def preserve_mode(value: bool | str) -> str:
+    """``preserve_input`` as one of ``PRESERVE_INPUT`` (True = "always", False = "never")."""
+    if isinstance(value, bool):
+        return "always" if value else "never"
+    if value not in PRESERVE_INPUT:
+        raise ValueError(
+            f"preserve_input must be one of {list(PRESERVE_INPUT)} (or true/false), got {value!r}"
+        )
+    return value
 
 
 def neighbour_grid(offsets: Tensor, kernel: int) -> Tensor:
@@ -170,9 +206,12 @@ class NLSPNPropagation(nn.Module):
         kernel: k of the k x k grid; N = k*k - 1 neighbours (official 3).
         affinity: normalisation, one of ``AFFINITIES`` (official "TGASS").
         gamma: TGASS's learnable divisor starts at ``gamma * N`` (official 0.5, i.e. 4).
-        conf_prop: weight each affinity by the confidence of the pixel it reads.
+        conf_prop: weight each affinity by a sampled confidence.
+        confidence_at: where neighbour j's confidence is sampled: "official" (p + dp_j, the
+            official default) or "neighbour" (p + p_j + dp_j, where its depth is read).
         aff_scale: divide raw affinities by this before the tanh (CompletionFormer: 100).
-        preserve_input: before every iteration, reset pixels with sparse depth > 0 to it.
+        preserve_input: reset pixels with sparse depth > 0 to it before every iteration:
+            "never" / False, "test" (in evaluation mode only) or "always" / True.
 
     ``forward(init, guidance, *, confidence=None, sparse=None) -> PropagationOutput``:
     ``init`` (B, 1, H, W) initial depth; ``guidance`` (B, guidance_channels, H, W);
@@ -189,8 +228,9 @@ class NLSPNPropagation(nn.Module):
         affinity: str = "TGASS",
         gamma: float = 0.5,
         conf_prop: bool = True,
+        confidence_at: str = "official",
         aff_scale: float | None = None,
-        preserve_input: bool = False,
+        preserve_input: bool | str = False,
     ) -> None:
         super().__init__()
         if prop_time < 0:
@@ -199,6 +239,10 @@ class NLSPNPropagation(nn.Module):
             raise ValueError(f"kernel must be odd and >= 3, got {kernel}")
         if affinity not in AFFINITIES:
             raise ValueError(f"affinity must be one of {list(AFFINITIES)}, got {affinity!r}")
+        if confidence_at not in CONFIDENCE_AT:
+            raise ValueError(
+                f"confidence_at must be one of {list(CONFIDENCE_AT)}, got {confidence_at!r}"
+            )
         if aff_scale is not None and aff_scale <= 0:
             raise ValueError(f"aff_scale must be > 0, got {aff_scale}")
         self.prop_time = prop_time
@@ -207,7 +251,8 @@ class NLSPNPropagation(nn.Module):
         self.affinity = affinity
         self.conf_prop = conf_prop
         self.aff_scale = aff_scale
-        self.preserve_input = preserve_input
+        self.confidence_at = confidence_at
+        self.preserve_input = preserve_mode(preserve_input)
         cin = self.num if guidance_channels is None else guidance_channels
         # 2N offset channels then N affinities (official chunk order o1, o2, aff), 3x3 conv.
         self.conv_offset_aff = nn.Conv2d(cin, 3 * self.num, 3, padding=1)
@@ -239,8 +284,12 @@ class NLSPNPropagation(nn.Module):
         if self.conf_prop:
             if confidence is None:
                 raise ValueError("NLSPNPropagation(conf_prop=True) needs a confidence map")
-            # Sampled where each neighbour is read; no gradient flows into the offsets.
-            conf = sample_grid(confidence, grid.detach())[:, 0]  # (B, N, H, W)
+            # No gradient flows into the offsets through the confidence (official .detach()).
+            if self.confidence_at == "neighbour":
+                conf_grid = grid.detach()  # p + p_j + dp_j: where neighbour j is read
+            else:
+                conf_grid = deformable_grid(offsets.detach())  # p + dp_j: the official default
+            conf = sample_grid(confidence, conf_grid)[:, 0]  # (B, N, H, W)
         weights = nlspn_affinity(
             aff,
             affinity=self.affinity,
@@ -250,7 +299,8 @@ class NLSPNPropagation(nn.Module):
         )  # (B, N + 1, H, W)
 
         fix: tuple[Tensor, Tensor] | None = None
-        if self.preserve_input:
+        mode = self.preserve_input
+        if mode == "always" or (mode == "test" and not self.training):
             if sparse is None:
                 raise ValueError("NLSPNPropagation(preserve_input=True) needs the sparse depth")
             fix = ((sparse > 0).to(init.dtype), sparse)  # (B, 1, H, W) mask and values
@@ -287,13 +337,14 @@ class NLSPN(DepthNetwork):
         affinity: str = "TGASS",
         affinity_gamma: float = 0.5,
         conf_prop: bool = True,
-        preserve_input: bool = False,
+        confidence_at: str = "official",
+        preserve_input: bool | str = "test",
     ) -> None:
         super().__init__()
         c0 = widths[0]
         n = prop_kernel * prop_kernel - 1
         self.backbone = NLSPNBackbone(layers=layers, widths=widths, stem_bn=False)
-        self.id_head = DecoderHead(c0, c0, 1, act="relu")  # init depth (official id_dec*)
+        self.id_head = DecoderHead(c0, c0, 1, act="leaky")  # init depth (official id_dec*)
         self.gd_head = DecoderHead(c0, c0, n)  # guidance (gd_dec*)
         self.cf_head = DecoderHead(c0, c0 // 2, 1, act="sigmoid") if conf_prop else None
         self.prop = NLSPNPropagation(
@@ -303,9 +354,13 @@ class NLSPN(DepthNetwork):
             affinity=affinity,
             gamma=affinity_gamma,
             conf_prop=conf_prop,
+            confidence_at=confidence_at,
             preserve_input=preserve_input,
         )
         self.guidance_channels = c0
+
+    def test_time_options(self) -> dict[str, object]:
+        return {"preserve_input": self.prop.preserve_input}
 
     def _forward(self, image: Tensor, sparse: Tensor, K: Tensor | None) -> NetOutput:
         feats = self.backbone(image, sparse)
@@ -337,7 +392,9 @@ def build_nlspn(
     affinity: str = "TGASS",
     affinity_gamma: float = 0.5,
     conf_prop: bool = True,
-    preserve_input: bool = False,
+    confidence_at: str = "official",
+    preserve_input: bool | str = "test",
+    pretrained: str | None = None,
 ) -> NLSPN:
     """NLSPN at ``size`` (paper: ResNet-34, 26.23M parameters; R18 16.12M).
 
@@ -352,12 +409,18 @@ def build_nlspn(
         affinity: "TGASS" (official), "ASS", "AS" or "TC".
         affinity_gamma: TGASS's initial gamma per neighbour (official 0.5).
         conf_prop: confidence-weighted affinities (official True).
-        preserve_input: reset sparse pixels before every iteration (official: off in the
-            training commands, on when testing the released models).
+        confidence_at: "official" (p + dp_j, the official default) or "neighbour"
+            (p + p_j + dp_j); see the module docstring.
+        preserve_input: reset sparse pixels before every iteration: "test" (the default, as
+            the official commands: off in training, on when testing), "always" / True or
+            "never" / False.
+        pretrained: a local torchvision / timm ResNet-18/34 file whose ``layer1``-``layer4``
+            are copied into the encoder (``cops.networks.pretrained``; the official default
+            starts from ImageNet); None = from scratch (the official ``--from_scratch``).
     """
     if size not in BACKBONE_WIDTHS:
         raise ValueError(f"size must be one of {sorted(BACKBONE_WIDTHS)}, got {size!r}")
-    return NLSPN(
+    net = NLSPN(
         layers=backbone_layers(backbone, size),
         widths=BACKBONE_WIDTHS[size],
         prop_time=PROP_TIME[size] if prop_time is None else prop_time,
@@ -365,5 +428,8 @@ def build_nlspn(
         affinity=affinity,
         affinity_gamma=affinity_gamma,
         conf_prop=conf_prop,
+        confidence_at=confidence_at,
         preserve_input=preserve_input,
     )
+    apply_pretrained(net, "nlspn", pretrained)
+    return net

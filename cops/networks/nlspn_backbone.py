@@ -20,10 +20,16 @@ column larger than the skip it meets; ``concat`` crops the extra bottom/right pi
 ``DecoderHead`` is the two-step full-resolution head NLSPN uses three times (init depth,
 guidance, confidence): ``dec1(cat(fd2, fe2))`` then ``dec0(cat(., fe1))``.
 
+Activations: the official NLSPN and S2D ``conv_bn_relu`` / ``convt_bn_relu`` end in
+LeakyReLU(0.2) (their ``relu=True`` means that), DySPN's in ReLU (its LeakyReLU line is commented
+out), so ``leaky`` picks the slope of every activation outside the ResNet blocks (stems,
+``conv6``, decoder, the heads' first conv): 0.2, or None for ReLU.
+
 Differences from the official code: the ResNet stages are ours (``cops.networks.resnet``, or a
-caller-supplied ``make_stage`` such as DySPN's SE + stochastic-depth stages); there are no
-ImageNet weights here, so every run is the official ``--from_scratch`` mode, with torchvision's
-ResNet initialisation (Kaiming-normal fan-out) for the encoder stages.
+caller-supplied ``make_stage`` such as DySPN's SE + stochastic-depth stages), with parameter
+names equal to torchvision's inside each stage, so ImageNet ``layer1``-``layer4`` weights load
+through ``cops.networks.pretrained``; without them a run is the official ``--from_scratch`` mode,
+with torchvision's ResNet initialisation (Kaiming-normal fan-out) for the encoder stages.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from cops.networks.resnet import RESNET_LAYERS, conv_bn_relu, make_layer
@@ -71,8 +78,10 @@ def backbone_layers(backbone: str | None, size: str) -> tuple[int, int, int, int
     return RESNET_LAYERS[backbone]
 
 
-def convt_bn_relu(cin: int, cout: int, *, stride: int = 2, bn: bool = True) -> nn.Sequential:
-    """3x3 transposed conv (doubles H and W at stride 2), BN, LeakyReLU(0.2)."""
+def convt_bn_relu(
+    cin: int, cout: int, *, stride: int = 2, bn: bool = True, leaky: float | None = LEAKY
+) -> nn.Sequential:
+    """3x3 transposed conv (doubles H and W at stride 2), BN, LeakyReLU(``leaky``) or ReLU."""
     layers: list[nn.Module] = [
         nn.ConvTranspose2d(
             cin, cout, 3, stride=stride, padding=1, output_padding=stride - 1, bias=not bn
@@ -80,7 +89,7 @@ def convt_bn_relu(cin: int, cout: int, *, stride: int = 2, bn: bool = True) -> n
     ]
     if bn:
         layers.append(nn.BatchNorm2d(cout))
-    layers.append(nn.LeakyReLU(LEAKY, inplace=True))
+    layers.append(nn.LeakyReLU(leaky, inplace=True) if leaky else nn.ReLU(inplace=True))
     return nn.Sequential(*layers)
 
 
@@ -113,6 +122,8 @@ class NLSPNBackbone(nn.Module):
         widths: stage widths (C0, C1, C2, C3); the stems give 3/4 C0 (image) + 1/4 C0 (depth).
         stem_bn: BN after the stem convs (S2D has it; NLSPN does not).
         make_stage: ``(cin, cout, blocks, stride) -> nn.Module`` building one ResNet stage.
+        leaky: LeakyReLU slope of the stems, ``conv6`` and the decoder (NLSPN, S2D: 0.2);
+            None = ReLU (DySPN).
 
     ``channels`` is C0: the width of fe1, fe2 and fd2.
     """
@@ -124,22 +135,23 @@ class NLSPNBackbone(nn.Module):
         widths: Sequence[int] = BACKBONE_WIDTHS["paper"],
         stem_bn: bool = False,
         make_stage: Callable[[int, int, int, int], nn.Module] = make_layer,
+        leaky: float | None = LEAKY,
     ) -> None:
         super().__init__()
         c0, c1, c2, c3 = widths
         dep = c0 // 4
         self.channels = c0
-        self.stem_rgb = conv_bn_relu(3, c0 - dep, 3, bn=stem_bn, leaky=LEAKY)
-        self.stem_dep = conv_bn_relu(1, dep, 3, bn=stem_bn, leaky=LEAKY)
+        self.stem_rgb = conv_bn_relu(3, c0 - dep, 3, bn=stem_bn, leaky=leaky)
+        self.stem_dep = conv_bn_relu(1, dep, 3, bn=stem_bn, leaky=leaky)
         self.layer1 = make_stage(c0, c0, layers[0], 1)  # 1/1
         self.layer2 = make_stage(c0, c1, layers[1], 2)  # 1/2
         self.layer3 = make_stage(c1, c2, layers[2], 2)  # 1/4
         self.layer4 = make_stage(c2, c3, layers[3], 2)  # 1/8
-        self.conv6 = conv_bn_relu(c3, c3, 3, stride=2, leaky=LEAKY)  # 1/16
-        self.dec5 = convt_bn_relu(c3, c3 // 2)  # 1/8
-        self.dec4 = convt_bn_relu(c3 // 2 + c3, c2 // 2)  # 1/4
-        self.dec3 = convt_bn_relu(c2 // 2 + c2, c1 // 2)  # 1/2
-        self.dec2 = convt_bn_relu(c1 // 2 + c1, c0)  # 1/1
+        self.conv6 = conv_bn_relu(c3, c3, 3, stride=2, leaky=leaky)  # 1/16
+        self.dec5 = convt_bn_relu(c3, c3 // 2, leaky=leaky)  # 1/8
+        self.dec4 = convt_bn_relu(c3 // 2 + c3, c2 // 2, leaky=leaky)  # 1/4
+        self.dec3 = convt_bn_relu(c2 // 2 + c2, c1 // 2, leaky=leaky)  # 1/2
+        self.dec2 = convt_bn_relu(c1 // 2 + c1, c0, leaky=leaky)  # 1/1
         for stage in (self.layer1, self.layer2, self.layer3, self.layer4):
             _torchvision_resnet_init(stage)
 
@@ -161,21 +173,31 @@ class NLSPNBackbone(nn.Module):
 class DecoderHead(nn.Module):
     """NLSPN's two-step full-resolution head.
 
-    ``feature = dec1(cat(fd2, fe2))`` (3x3 conv, BN, LeakyReLU) and
+    ``feature = dec1(cat(fd2, fe2))`` (3x3 conv, BN, LeakyReLU(``leaky``) or ReLU) and
     ``out = act(dec0(cat(feature, fe1)))`` (3x3 conv with bias, no BN).
 
     Args:
         channels: C0 of the backbone (the width of fd2, fe2 and fe1).
         mid: width of ``feature``.
         out: output channels.
-        act: "none", "relu" (NLSPN's init depth), "sigmoid" (its confidence).
+        act: "none", "leaky" (LeakyReLU(0.2): NLSPN's init depth, whose official
+            ``conv_bn_relu(relu=True)`` means LeakyReLU), "relu" or "sigmoid" (confidence).
+        leaky: slope of ``dec1``'s activation (0.2); None = ReLU (DySPN).
     """
 
-    def __init__(self, channels: int, mid: int, out: int, *, act: str = "none") -> None:
+    def __init__(
+        self,
+        channels: int,
+        mid: int,
+        out: int,
+        *,
+        act: str = "none",
+        leaky: float | None = LEAKY,
+    ) -> None:
         super().__init__()
-        if act not in ("none", "relu", "sigmoid"):
-            raise ValueError(f"act must be 'none', 'relu' or 'sigmoid', got {act!r}")
-        self.dec1 = conv_bn_relu(2 * channels, mid, 3, leaky=LEAKY)
+        if act not in ("none", "leaky", "relu", "sigmoid"):
+            raise ValueError(f"act must be 'none', 'leaky', 'relu' or 'sigmoid', got {act!r}")
+        self.dec1 = conv_bn_relu(2 * channels, mid, 3, leaky=leaky)
         self.dec0 = nn.Conv2d(mid + channels, out, 3, padding=1)
         self.act = act
 
@@ -183,7 +205,9 @@ class DecoderHead(nn.Module):
         """-> (feature (B, mid, H, W), out (B, out, H, W))."""
         feature = self.dec1(torch.cat((feats.fd2, feats.fe2), dim=1))
         out = self.dec0(torch.cat((feature, feats.fe1), dim=1))
-        if self.act == "relu":
+        if self.act == "leaky":
+            out = F.leaky_relu(out, LEAKY)
+        elif self.act == "relu":
             out = torch.relu(out)
         elif self.act == "sigmoid":
             out = torch.sigmoid(out)

@@ -5,9 +5,15 @@ WAITING trial whose parameters, the cell's dotted overrides plus ``seed``, are i
 ``params`` user attr (and Optuna's ``fixed_params``). They are not Optuna *params*: Optuna
 pins a categorical param's choices for the whole study at its first trial, so a key holding
 ``null`` in one cell and ``60`` in another, or a value added to the spec later, could not be
-recorded. A cell x seed whose every trial failed is re-queued only when asked, with its
+recorded. (The values on the axes that vary between cells are recorded as params where that
+is safe, when a worker claims the trial: ``cops.sweep._optuna.record_axes``.) A cell x seed
+whose every trial failed is re-queued only when asked, with its
 lineage (``failed_trial``, ``retry_history``) in the system attrs. WAITING trials of cells
 that left the spec are cancelled.
+
+Every copy of a cell x seed (a re-queue too) carries the identity attrs (study, profile, cell,
+label, seed, config hash, params), and no enqueue or re-queue adds one while a WAITING,
+RUNNING, COMPLETE or PRUNED copy exists (``storage.queue_lock``).
 
 **Search.** ``n_trials`` empty WAITING trials; a worker that claims one lets the sampler draw
 the space's params (real Optuna params there), so the budget is exact too.
@@ -22,9 +28,10 @@ from typing import TYPE_CHECKING, Any
 from cops import schema
 from cops.config import TrainConfig
 from cops.errors import StaleTrialError
+from cops.sweep._optuna import record_axes
 from cops.sweep.cells import cell_id, label_for, resolve_overrides, trial_hash
 from cops.sweep.spec import FloatParam, IntParam
-from cops.sweep.storage import cancel_waiting
+from cops.sweep.storage import cancel_waiting, queue_lock
 
 if TYPE_CHECKING:
     import optuna
@@ -57,11 +64,16 @@ class TrialSetup:
 
 
 def enqueue(sweep: Sweep, study: optuna.Study, *, retry_failed: bool) -> EnqueueResult:
-    """Add the sweep's missing trials to ``study`` (see the module docstring)."""
-    trials = study.get_trials(deepcopy=False)
-    if sweep.is_search:
-        return _enqueue_search(sweep, study, trials, retry_failed=retry_failed)
-    return _enqueue_grid(sweep, study, trials, retry_failed=retry_failed)
+    """Add the sweep's missing trials to ``study`` (see the module docstring).
+
+    Under the study's queue lock, re-reading the trials: two coordinators, or a coordinator and
+    a worker re-queueing, never both add a copy of the same cell x seed.
+    """
+    with queue_lock(study):
+        trials = study.get_trials(deepcopy=False)
+        if sweep.is_search:
+            return _enqueue_search(sweep, study, trials, retry_failed=retry_failed)
+        return _enqueue_grid(sweep, study, trials, retry_failed=retry_failed)
 
 
 def _enqueue_grid(
@@ -218,6 +230,7 @@ def setup_trial(sweep: Sweep, trial: optuna.Trial) -> TrialSetup:
             f"stale: trial {trial.number}'s params {params} do not match cell "
             f"{cell.label!r} of {where}"
         )
+    record_axes(sweep, trial, cell.flat)  # what optuna-dashboard plots (see cops.sweep._optuna)
     return TrialSetup(
         label=cell.label,
         cell_id=cell.cell_id,

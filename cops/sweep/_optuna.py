@@ -3,12 +3,23 @@
 A grid's trials carry every param, so its sampler never samples (the cheapest one is used) and
 nothing is pruned. A search gets the spec's sampler, seeded per trial (``reseeded_sampler``),
 and the spec's pruner, with every option pinned (Optuna's defaults changed across versions).
+
+**As optuna-dashboard shows a study.** The study is given its metric's name
+(``set_metric_names``), its scalar facts as user attrs (``study_attrs``), and a note
+(``optuna_dashboard.save_note``) with the spec, its cells and, once published, the table and
+a link to the MLflow parent run (``study_note``). A grid trial records the sweep's varied axes
+(``grid_axes``) as real Optuna params when their value space can grow without breaking the
+study: numbers as an int or float range (Optuna accepts a later trial with a wider range), and
+booleans as the choice ``(False, True)``, which cannot grow. Any other axis (a string, a
+list) would be a categorical whose choices Optuna pins at its first trial, so that a spec that
+later adds a value would fail every new trial; those become flat ``axis:<key>`` user attrs.
 """
 
 from __future__ import annotations
 
 import json
 import warnings
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 from cops import schema
@@ -19,7 +30,16 @@ if TYPE_CHECKING:
 
     from cops.sweep.study import Sweep
 
-__all__ = ["make_pruner", "make_sampler", "open_study", "study_attrs"]
+__all__ = [
+    "grid_axes",
+    "make_pruner",
+    "make_sampler",
+    "open_study",
+    "record_axes",
+    "study_attrs",
+    "study_note",
+    "write_note",
+]
 
 
 def make_sampler(sweep: Sweep, *, seed_offset: int = 0) -> optuna.samplers.BaseSampler:
@@ -107,11 +127,20 @@ def open_study(
     for key, value in study_attrs(sweep).items():
         if json.dumps(have_attrs.get(key), sort_keys=True) != json.dumps(value, sort_keys=True):
             study.set_user_attr(key, value)
+    if study.metric_names != [sweep.spec.objective.metric]:
+        with warnings.catch_warnings():  # experimental since Optuna 3.2, unchanged since
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            study.set_metric_names([sweep.spec.objective.metric])
+    write_note(study, study_note(sweep))
     return study
 
 
 def study_attrs(sweep: Sweep) -> dict[str, Any]:
-    """The facts a reader of the study needs without the spec file."""
+    """The scalar facts a reader of the study needs without the spec file.
+
+    The spec, its cells and the table are in the study's note (``study_note``): as attrs they
+    were JSON lines that optuna-dashboard cuts at 1,024 characters.
+    """
     spec = sweep.spec
     return {
         schema.STUDY_SPEC_NAME: spec.name,
@@ -123,15 +152,155 @@ def study_attrs(sweep: Sweep) -> dict[str, Any]:
         schema.STUDY_DIRECTION: sweep.direction,
         schema.STUDY_SEEDS: list(sweep.seeds),
         schema.STUDY_EXPECTED: sweep.expected(),
-        schema.STUDY_CELLS: [
-            {
-                "label": c.label,
-                "cell": c.cell_id,
-                "overrides": dict(c.overrides),
-                "config": dict(c.flat),
-            }
-            for c in sweep.resolved_cells()
-        ],
-        schema.STUDY_TABLE: None if spec.table is None else spec.table.model_dump(mode="json"),
-        schema.STUDY_SPEC: spec.model_dump(mode="json"),
     }
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def grid_axes(sweep: Sweep) -> dict[str, optuna.distributions.BaseDistribution | None]:
+    """The config keys whose resolved value differs between the grid's cells.
+
+    Each maps to the Optuna distribution its values are recorded under as a real param, or
+    None for an axis recorded as a flat ``axis:<key>`` user attr (see the module docstring).
+    A ``null`` value (an unset option) is never a param: that trial lacks the param.
+    """
+    from optuna.distributions import (
+        CategoricalDistribution,
+        FloatDistribution,
+        IntDistribution,
+    )
+
+    cells = sweep.resolved_cells()
+    keys = sorted({k for c in cells for k in c.flat})
+    out: dict[str, optuna.distributions.BaseDistribution | None] = {}
+    for key in keys:
+        values = [c.flat.get(key) for c in cells]
+        if len({json.dumps(v, sort_keys=True) for v in values}) < 2:
+            continue
+        known = [v for v in values if v is not None]
+        if known and all(isinstance(v, bool) for v in known):
+            out[key] = CategoricalDistribution((False, True))
+        elif known and all(_is_int(v) for v in known):
+            out[key] = IntDistribution(min(known), max(known))
+        elif known and all(_is_int(v) or isinstance(v, float) for v in known):
+            out[key] = FloatDistribution(float(min(known)), float(max(known)))
+        else:
+            out[key] = None
+    return out
+
+
+def record_axes(sweep: Sweep, trial: optuna.Trial, flat: Mapping[str, Any]) -> None:
+    """Record a claimed grid trial's values on the sweep's varied axes (``grid_axes``).
+
+    ``flat`` is the trial's flattened resolved config. The params are written to the storage
+    directly: ``suggest_*`` would sample the keys a cell does not override itself (a grid
+    trial's ``fixed_params`` hold only its cell's own overrides).
+    """
+    storage, trial_id = trial.storage, trial._trial_id
+    for key, dist in grid_axes(sweep).items():
+        value = flat.get(key)
+        if value is None:
+            continue
+        if dist is None:
+            scalar = value if isinstance(value, (str, int, float)) else json.dumps(value)
+            trial.set_user_attr(f"{schema.ATTR_AXIS_PREFIX}{key}", scalar)
+            continue
+        storage.set_trial_param(trial_id, key, dist.to_internal_repr(value), dist)
+
+
+def write_note(study_or_trial: optuna.Study | optuna.Trial, body: str) -> bool:
+    """``optuna_dashboard.save_note`` when the note differs; True when it wrote one."""
+    from optuna_dashboard import get_note, save_note
+
+    if get_note(study_or_trial) == body:
+        return False
+    save_note(study_or_trial, body)
+    return True
+
+
+def _yaml(data: Any) -> str:
+    import yaml
+
+    return str(yaml.safe_dump(data, sort_keys=False, allow_unicode=True)).rstrip()
+
+
+def overrides_text(overrides: Mapping[str, Any]) -> str:
+    """Dotted overrides as the CLI takes them: ``loss.contrastive.n=60 optim.lr=0.001``."""
+    return " ".join(
+        f"{k}={json.dumps(v) if not isinstance(v, str) else v}" for k, v in overrides.items()
+    )
+
+
+def study_note(
+    sweep: Sweep,
+    *,
+    table_markdown: str | None = None,
+    mlflow_parent: str | None = None,
+) -> str:
+    """The study's note in optuna-dashboard (Markdown): what the sweep is and where it went.
+
+    ``mlflow_parent`` is a link (or the id) of the study's MLflow parent run; the table and
+    the link are added by ``publish_tables`` once the sweep has results.
+    """
+    spec = sweep.spec
+    lines = [f"# {sweep.name}", ""]
+    if spec.description:
+        lines += [spec.description.strip(), ""]
+    lines += [
+        f"A {spec.mode} of {len(sweep.resolved_cells()) if not sweep.is_search else 'searched'} "
+        f"cells x seeds {list(sweep.seeds)}; objective `{spec.objective.metric}` "
+        f"({sweep.direction}).",
+        "",
+    ]
+    if mlflow_parent:
+        lines += [f"MLflow parent run (table, plots, the best trial): {mlflow_parent}", ""]
+    if table_markdown:
+        lines += ["## Table", "", table_markdown.strip(), ""]
+    if not sweep.is_search:
+        axes = grid_axes(sweep)
+        params = [k for k, d in axes.items() if d is not None]
+        flat = [k for k, d in axes.items() if d is None]
+        lines += [
+            "## How to read this study",
+            "",
+            "A grid is not an optimisation: the history plot's best-so-far line only shows the "
+            "best cell met so far in enqueue order.",
+            "",
+            "Varied axes recorded as params (plots, importance): "
+            + (", ".join(f"`{k}`" for k in params) or "none")
+            + ".",
+        ]
+        if flat:
+            lines.append(
+                f"Recorded as `{schema.ATTR_AXIS_PREFIX}<key>` user attrs (not plottable): "
+                + ", ".join(f"`{k}`" for k in flat)
+                + "."
+            )
+        lines += [
+            "Hyperparameter importance uses the params every complete trial has: a cell that "
+            "leaves an axis unset (null) drops that axis from it, and a grid with one cell has "
+            "none (the dashboard then reports an error).",
+            "",
+            "## Cells",
+            "",
+            "| label | cell | overrides |",
+            "| --- | --- | --- |",
+        ]
+        for c in sweep.resolved_cells():
+            lines.append(f"| {c.label} | `{c.cell_id}` | `{overrides_text(c.overrides)}` |")
+        lines.append("")
+    lines += [
+        "## Attributes",
+        "",
+        f"`{schema.STUDY_HOST_PREFIX}<host>`: the process id of the first worker on that host; "
+        "cops warns when a SQLite study is used from several hosts.",
+        "",
+        "## Spec",
+        "",
+        "```yaml",
+        _yaml(spec.model_dump(mode="json", exclude_defaults=True)),
+        "```",
+    ]
+    return "\n".join(lines) + "\n"

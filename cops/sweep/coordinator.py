@@ -12,6 +12,11 @@ Workers get the storage and tracking URLs in their environment (``COPS_STORAGE``
 ``MLFLOW_TRACKING_URI``), never on their command line, which every user of the host can read
 (``ps``): a password in a URL stays out of process listings.
 
+GPUs: each local worker gets its own device, or its own group of ``gpus_per_trial`` devices,
+in ``CUDA_VISIBLE_DEVICES`` (``cops.sweep.devices.plan_gpus``): no two workers share one, and a
+trial sees exactly what it trains on. ``workers=None`` (``--workers auto``) starts one worker
+per group, or one on the CPU.
+
 On Ctrl-C (or SIGTERM) the workers are asked to stop: each records its trial as FAIL and
 re-queues it at once, so the next ``run`` resumes it from its checkpoint.
 """
@@ -31,7 +36,8 @@ from typing import TYPE_CHECKING, Any
 
 from cops import schema
 from cops._util import mask_url
-from cops.errors import PreflightError
+from cops.errors import ConfigError, PreflightError
+from cops.sweep.devices import plan_gpus
 from cops.sweep.preflight import PreflightReport, SplitCount, preflight
 from cops.sweep.reconcile import ReconcileReport, reconcile
 from cops.sweep.study import EnqueueResult, Progress, Sweep
@@ -155,7 +161,9 @@ def _sigterm_as_interrupt() -> Iterator[None]:
 def run_sweep(
     sweep: Sweep,
     *,
-    workers: int = 1,
+    workers: int | None = 1,
+    gpus: Sequence[int] | None = None,
+    gpus_per_trial: int = 1,
     retry_failed: bool = False,
     objective: str = "fit",
     options: Mapping[str, Any] | None = None,
@@ -164,11 +172,17 @@ def run_sweep(
 ) -> RunResult:
     """Validate, enqueue, and (``workers`` > 0) run the sweep in local worker processes.
 
+    ``workers=None`` starts one per GPU group (``gpus``, default every visible GPU, in groups
+    of ``gpus_per_trial``), or one on the CPU; each worker is pinned to its group.
+
     Raises ``SpecError`` for a bad spec and ``PreflightError`` for data, pseudo-depth, files
     or devices that training would miss (``objective="fit"``), both before anything is
     created; ``KeyboardInterrupt`` after stopping the workers when interrupted.
     """
     sweep.check()
+    devices = None if workers == 0 else plan_gpus(workers, gpus=gpus, per_trial=gpus_per_trial)
+    if gpus_per_trial > 1:
+        _check_ddp(sweep, gpus_per_trial)
     if objective == "fit":  # what training reads; the trivial objective reads nothing
         check_preflight(sweep)
     study = sweep.study(create=True)
@@ -186,8 +200,9 @@ def run_sweep(
     tracker = Tracker(sweep.tracking_uri, study=sweep.name, profile=sweep.profile)
     tracker.ensure_study(description=sweep.spec.description)
     tracker.set_parent_status("RUNNING")
-    if workers == 0:
+    if devices is None:
         return RunResult(enqueued=enqueued, progress=progress, reconciled=(before,))
+    workers = len(devices)
 
     log_dir = sweep.runs_dir / "logs" / sweep.name
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -197,9 +212,12 @@ def run_sweep(
     logs = [log_dir / f"worker-{i}.log" for i in range(workers)]
     with _sigterm_as_interrupt(), contextlib.ExitStack() as files:
         try:
-            for path in logs:
+            for path, device in zip(logs, devices, strict=True):
                 out = files.enter_context(open(path, "ab"))
-                procs.append(subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env))
+                own = env if device is None else {**env, "CUDA_VISIBLE_DEVICES": device}
+                if device is not None:
+                    log.info("worker %s: CUDA_VISIBLE_DEVICES=%s", path.stem, device)
+                procs.append(subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=own))
             _watch(sweep, procs, show=show_progress, poll_interval=poll_interval)
         except KeyboardInterrupt:
             _stop(procs)
@@ -215,6 +233,20 @@ def run_sweep(
         reconciled=(before, after),
         failures=failures(study, existing, logs=by_pid),
     )
+
+
+def _check_ddp(sweep: Sweep, gpus_per_trial: int) -> None:
+    """A trial on a group of GPUs must train on all of them with DDP: say so before anything
+    is created."""
+    for cfg in sweep.configs():
+        tc = cfg.trainer
+        if tc.strategy != "ddp" or tc.devices not in ("auto", -1, gpus_per_trial):
+            raise ConfigError(
+                f"{gpus_per_trial} GPUs per trial need trainer.strategy=ddp and trainer.devices "
+                f"auto or {gpus_per_trial} (got {tc.strategy}, {tc.devices}); add --set "
+                f"trainer.strategy=ddp --set trainer.devices={gpus_per_trial}",
+                field="--gpus-per-trial",
+            )
 
 
 def split_lines(splits: Sequence[SplitCount]) -> list[str]:

@@ -95,10 +95,22 @@ class TrialContext:
             """Lightning's MLflow logger without its params: the tracker logs the flattened
             config once as params (``loss.contrastive.n``); Lightning's second copy of the
             checkpoint's hyper-parameters (``config/loss/contrastive/n``) listed every key
-            twice in MLflow's UI."""
+            twice in MLflow's UI.
+
+            Test metrics are logged at step 0: they are one value per run, and MLflow's
+            charts draw a metric logged only at step 0 as a bar per run (at the last
+            training step it would be a lone dot on a line chart)."""
 
             def log_hyperparams(self, params: dict[str, Any] | Namespace) -> None:
                 return None
+
+            def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+                test = {k: v for k, v in metrics.items() if k.startswith("test/")}
+                rest = {k: v for k, v in metrics.items() if k not in test}  # and "epoch"
+                if test:
+                    super().log_metrics(test, 0)
+                if rest:
+                    super().log_metrics(rest, step)
 
         return TrialLogger(run_id=self.run_id, tracking_uri=self.tracking_uri)
 

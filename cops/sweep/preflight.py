@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
-from cops.config import DataConfig, SynthSpec, TrainConfig, needs_pseudo
+from cops.config import PRETRAINED_DIR_VAR, DataConfig, SynthSpec, TrainConfig, needs_pseudo
 from cops.errors import CopsError
 
 if TYPE_CHECKING:
@@ -353,7 +353,9 @@ class _Checker:
                 continue
             if not self.once("option", name, value):
                 continue
-            path = Path(value).expanduser()
+            # The paper preset names ${COPS_PRETRAINED_DIR}/<resnet>.pth; the builder expands it.
+            expanded = os.path.expandvars(value)
+            path = Path(expanded).expanduser()
             if not path.exists():
                 what = "does not exist"
             elif name.endswith("_dir") and not path.is_dir():
@@ -362,10 +364,16 @@ class _Checker:
                 what = "is not a file"
             else:
                 continue
-            self.add(
-                f"network.options.{name}: {value} {what}",
-                f"check the path, or remove network.options.{name}",
-            )
+            shown = value if expanded == value else f"{value} ({path})"
+            fix = f"check the path, or remove network.options.{name}"
+            if name == "pretrained" and expanded != value:
+                # Never train from scratch silently where the authors start from ImageNet.
+                fix = (
+                    f"put torchvision's or timm's {path.name} there (set {PRETRAINED_DIR_VAR} to "
+                    "its folder), or --set network.options.pretrained=PATH, or "
+                    "network.options.pretrained=null to train from scratch"
+                )
+            self.add(f"network.options.{name}: {shown} {what}", fix)
 
     def check_devices(self, cfg: TrainConfig) -> None:
         accelerator = cfg.trainer.accelerator.strip().lower()

@@ -3,16 +3,29 @@
 ``sweep_table(sweep)`` is ``Sweep.table()``; ``publish_tables(sweep)`` is what ``cops-sweep run``
 calls when a sweep finishes: it writes ``<name>.md``, ``.tex``, ``.csv`` and the spec's PNGs into
 ``<runs dir>/tables/<study>/`` and logs them under ``tables/`` on the study's parent MLflow run.
+
+It then annotates the sweep for the UIs (``annotate_study``): the parent run gets the best
+trial's metrics under ``best/``, ``cops.best_run_id`` / ``cops.best_label`` and the spec as
+``spec.yaml``; every child run a name that starts with what tells it apart (``run_name``) and
+a description with its overrides and the checkpoint its test metrics come from; the Optuna
+study a note with the table and a link to the parent run, and each trial a note with its
+label and a link to its run.
 """
 
 from __future__ import annotations
 
+import json
+import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
+from cops import schema
 from cops._util import write_atomic
 from cops.errors import ConfigError
+from cops.sweep._optuna import overrides_text, study_note, write_note
+from cops.sweep._queries import best
 from cops.sweep.tracking import Tracker
 from cops.tables.build import Table, build_table
 from cops.tables.plots import plot_table
@@ -25,12 +38,19 @@ if TYPE_CHECKING:
 
 __all__ = [
     "Published",
+    "annotate_study",
     "check_table",
     "log_on_parent",
     "publish_tables",
     "read_sweep_runs",
+    "run_name",
+    "run_name_leads",
     "sweep_table",
 ]
+
+#: Where ``mlflow ui`` serves by default: the base of the links a SQLite-tracked sweep's notes
+#: carry (a tracking server's links use its own address).
+MLFLOW_UI_DEFAULT = "http://127.0.0.1:5000"
 
 
 def check_table(sweep: Sweep) -> Table:
@@ -113,6 +133,7 @@ def publish_tables(
         published.skipped_plots = "no run is complete yet"
     if log:
         published.parent_run_id = log_on_parent(sweep, published.files)
+        annotate_study(sweep, table_markdown=table.to_markdown())
     return published
 
 
@@ -127,3 +148,181 @@ def log_on_parent(sweep: Sweep, files: list[Path]) -> str:
     for path in files:
         tracker.client.log_artifact(tracker.parent_run_id, str(path), artifact_path="tables")
     return tracker.parent_run_id
+
+
+def run_name_leads(labels: Sequence[str]) -> dict[str, str]:
+    """For each row label, the words that tell it apart from the others ("" when none do).
+
+    A label's lead is what follows the longest run of leading words it shares with another
+    label (``L_base + L_contr (n=45)`` against ``... (n=60)``: ``n=45``), without brackets and
+    joining signs. A label that is another's start (``L_base``) leads with itself; when two
+    leads coincide, neither is used.
+    """
+    words = {label: label.split() for label in labels}
+    leads: dict[str, str] = {}
+    for label, mine in words.items():
+        shared = 0
+        for other, theirs in words.items():
+            if other == label:
+                continue
+            n = 0
+            while n < min(len(mine), len(theirs)) and mine[n] == theirs[n]:
+                n += 1
+            shared = max(shared, n)
+        lead = " ".join(mine[shared:]).strip("()[],+ ")
+        leads[label] = lead if lead != label else ""
+    counts: dict[str, int] = {}
+    for lead in leads.values():
+        counts[lead] = counts.get(lead, 0) + 1
+    return {k: v if v and counts[v] == 1 else "" for k, v in leads.items()}
+
+
+def run_name(label: str, seed: Any, number: Any, *, lead: str = "") -> str:
+    """A child run's name: what tells it apart first, so that MLflow's run-name column (about
+    20 characters wide) reads ``n=45 s0 · L_base + L_c…`` rather than ``L_base + L_con…``
+    seven times; the trial number keeps it unique."""
+    if lead:
+        return f"{lead} s{seed} · {label} #{number}"
+    return f"{label} s{seed} #{number}"
+
+
+def _ui_link(tracker: Tracker, run_id: str) -> str:
+    base = tracker.uri.rstrip("/") if tracker.uri.startswith("http") else MLFLOW_UI_DEFAULT
+    return f"{base}/#/experiments/{tracker.experiment_id}/runs/{run_id}"
+
+
+def _trial_runs(tracker: Tracker) -> list[Any]:
+    assert tracker.experiment_id is not None
+    query = f"tags.`{schema.TAG_ROLE}` = '{schema.ROLE_TRIAL}'"
+    out: list[Any] = []
+    token: str | None = None
+    while True:
+        page = tracker.client.search_runs(
+            [tracker.experiment_id], filter_string=query, max_results=1000, page_token=token
+        )
+        out.extend(page)
+        token = page.token
+        if not token:
+            return out
+
+
+def _test_checkpoint(sweep: Sweep, tracker: Tracker, run: Any) -> str:
+    cell, seed = run.data.tags.get(schema.TAG_CELL), run.data.tags.get(schema.TAG_SEED)
+    local = cell is not None and seed is not None and seed.isdigit()
+    if local and (sweep.ckpt_dir(cell, int(seed)) / "best.ckpt").is_file():
+        have_best = True
+    else:
+        have_best = any(
+            a.path.endswith("best.ckpt")
+            for a in tracker.client.list_artifacts(run.info.run_id, "checkpoints")
+        )
+    if have_best:
+        return (
+            "Test metrics (`test/*`) come from `best.ckpt`: the epoch with the lowest "
+            "`val/rmse` (logged under `checkpoints/`)."
+        )
+    return "Test metrics (`test/*`) come from the weights at the end of training (no `best.ckpt`)."
+
+
+def _child_note(sweep: Sweep, tracker: Tracker, run: Any, cells: dict[str, Any]) -> str:
+    tags = run.data.tags
+    label, seed = tags.get(schema.TAG_LABEL, "?"), tags.get(schema.TAG_SEED, "?")
+    cell = cells.get(tags.get(schema.TAG_CELL, ""))
+    overrides = dict(cell.overrides) if cell is not None else {}
+    lines = [
+        f"**{label}**, seed {seed}, trial {tags.get(schema.TAG_TRIAL, '?')} "
+        f"({tags.get(schema.TAG_STATE, '?')}) of `{sweep.name}`.",
+        "",
+        f"Overrides on the spec's base: `{overrides_text({**overrides, 'seed': seed})}`"
+        if cell is not None
+        else "Its cell is no longer in the spec.",
+        "",
+        _test_checkpoint(sweep, tracker, run),
+    ]
+    return "\n".join(lines)
+
+
+def annotate_study(sweep: Sweep, *, table_markdown: str | None = None) -> str | None:
+    """Annotate a sweep for MLflow's UI and optuna-dashboard; the parent run id (None: the
+    tracking store has no study). Idempotent: only what changed is written."""
+    from mlflow.entities import Metric, RunTag
+
+    tracker = Tracker(sweep.tracking_uri, study=sweep.name, profile=sweep.profile)
+    if not tracker.find_study() or tracker.parent_run_id is None:
+        return None
+    client, parent = tracker.client, tracker.parent_run_id
+    assert tracker.experiment_id is not None
+    experiment = client.get_experiment(tracker.experiment_id)
+    if schema.MLFLOW_EXPERIMENT_KIND not in experiment.tags:  # made before cops set it
+        client.set_experiment_tag(
+            tracker.experiment_id, schema.MLFLOW_EXPERIMENT_KIND, schema.EXPERIMENT_KIND_TRAINING
+        )
+    if not experiment.tags.get(schema.MLFLOW_NOTE) and sweep.spec.description:
+        client.set_experiment_tag(
+            tracker.experiment_id, schema.MLFLOW_NOTE, sweep.spec.description.strip()
+        )
+    now = int(time.time() * 1000)
+    top = best(sweep)
+    if top is not None:
+        have = client.get_run(parent).data.metrics
+        metrics = [
+            Metric(f"{schema.BEST_METRIC_PREFIX}{k}", float(v), now, 0)
+            for k, v in top.items()
+            if isinstance(k, str)
+            and k.startswith(("test/", "val/"))
+            and isinstance(v, (int, float))
+            and v == v  # not NaN
+            and have.get(f"{schema.BEST_METRIC_PREFIX}{k}") != float(v)
+        ]
+        tags = [
+            RunTag(schema.TAG_BEST_RUN_ID, str(top[schema.COL_RUN_ID])),
+            RunTag(schema.TAG_BEST_LABEL, str(top[schema.COL_LABEL])),
+        ]
+        client.log_batch(parent, metrics=metrics[:1000], tags=tags)
+    spec_path = Path(sweep.source)
+    spec_text = (
+        spec_path.read_text()
+        if spec_path.is_file()
+        else json.dumps(sweep.spec.model_dump(mode="json"), indent=2)
+    )
+    client.log_text(parent, spec_text, "spec.yaml")
+
+    cells = {c.cell_id: c for c in sweep.cells()}
+    runs = _trial_runs(tracker)
+    labels = list(dict.fromkeys([c.label for c in cells.values()]))
+    leads = run_name_leads(labels)
+    links: dict[str, str] = {}
+    for run in runs:
+        tags = run.data.tags
+        label = tags.get(schema.TAG_LABEL, "?")
+        name = run_name(
+            label, tags.get(schema.TAG_SEED), tags.get(schema.TAG_TRIAL), lead=leads.get(label, "")
+        )
+        if run.info.run_name != name:
+            client.update_run(run.info.run_id, name=name)
+        note = _child_note(sweep, tracker, run, cells)
+        if tags.get(schema.MLFLOW_NOTE) != note:
+            client.set_tag(run.info.run_id, schema.MLFLOW_NOTE, note)
+        links[run.info.run_id] = _ui_link(tracker, run.info.run_id)
+
+    study = sweep.study()
+    if study is not None:
+        import optuna
+
+        write_note(
+            study,
+            study_note(
+                sweep, table_markdown=table_markdown, mlflow_parent=_ui_link(tracker, parent)
+            ),
+        )
+        for frozen in study.get_trials(deepcopy=False):
+            run_id = frozen.user_attrs.get(schema.ATTR_RUN_ID)
+            if run_id is None:
+                continue
+            attrs = frozen.user_attrs
+            body = (
+                f"**{attrs.get(schema.ATTR_LABEL, '?')}**, seed {attrs.get(schema.ATTR_SEED)}"
+                f"\n\nMLflow run: {links.get(run_id, _ui_link(tracker, run_id))}\n"
+            )
+            write_note(optuna.Trial(study, frozen._trial_id), body)
+    return parent

@@ -1,7 +1,9 @@
 """Where studies live: Optuna's RDB storage on SQLite (one host) or PostgreSQL (many).
 
-``open_storage(url)`` returns an ``RDBStorage`` with the heartbeat on, the stale-trial retry
-callback (``RetryHeartbeatStaleTrialCallback``) and, per backend:
+``open_storage(url)`` returns an ``RDBStorage`` with the heartbeat on, stale trials that
+include a claim that never wrote a heartbeat (older than the grace period), the stale-trial
+callback that re-queues idempotently (``RequeueStale``: no copy while a WAITING, RUNNING,
+COMPLETE or PRUNED one exists, checked under the study's ``queue_lock``) and, per backend:
 
 - **SQLite**: Optuna claims a WAITING trial by reading its state and then writing RUNNING in
   one session; it relies on ``SELECT ... FOR UPDATE``, which SQLite ignores, and pysqlite
@@ -29,18 +31,21 @@ errors are worth it: lost connections, "database is locked", an unreachable trac
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import os
 import socket
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
 from cops import schema
 from cops._util import file_lock, mask_url, sqlite_path
 from cops.errors import StorageError
+from cops.sweep._faults import fault_point
 
 if TYPE_CHECKING:
     import optuna
@@ -51,13 +56,17 @@ __all__ = [
     "DEFAULT_GRACE_PERIOD",
     "DEFAULT_HEARTBEAT_INTERVAL",
     "DEFAULT_MAX_RETRY",
+    "RequeueStale",
+    "cancel_if_duplicate",
     "check_storage_url",
     "default_runs_dir",
     "default_storage_url",
     "heartbeat_storage",
     "is_transient",
     "open_storage",
+    "queue_lock",
     "register_host",
+    "requeue",
     "retry_transient",
     "storage_exists",
 ]
@@ -224,7 +233,6 @@ def open_storage(
     """
     import optuna
     import sqlalchemy
-    from optuna.storages import RetryHeartbeatStaleTrialCallback
 
     check_storage_url(url)
     path = sqlite_path(url)
@@ -235,11 +243,7 @@ def open_storage(
         _warn_if_network_fs(path)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        callback = (
-            RetryHeartbeatStaleTrialCallback(max_retry=max_retry)
-            if heartbeat_interval is not None
-            else None
-        )
+        callback = RequeueStale(max_retry) if heartbeat_interval is not None else None
         try:
             lock = (
                 file_lock(path.with_name(path.name + ".lock"))
@@ -247,7 +251,7 @@ def open_storage(
                 else contextlib.nullcontext()
             )
             with lock:  # two processes creating the same fresh SQLite file race on its tables
-                storage = optuna.storages.RDBStorage(
+                storage = _storage_class()(
                     url,
                     engine_kwargs=_engine_kwargs(url),
                     heartbeat_interval=heartbeat_interval,
@@ -356,3 +360,174 @@ def cancel_waiting(study: optuna.Study, trial: optuna.trial.FrozenTrial, why: st
     storage.set_trial_user_attr(trial_storage_id(trial), schema.ATTR_ERROR, why)
     storage.set_trial_state_values(trial_storage_id(trial), state=TrialState.FAIL)
     return True
+
+
+# -- No orphaned claims ---------------------------------------------------------------------------
+# Optuna reaps a RUNNING trial only once its heartbeat goes stale, and skips one that has no
+# heartbeat at all: a worker killed between its claim and its first heartbeat (milliseconds, but
+# preemptions and OOM kills land there) would leave a trial that is never reaped, and a sweep
+# that never finishes. The storage cops opens also calls such a trial stale once its start is
+# older than the grace period. ``datetime_start`` is the claiming host's clock (Optuna stores it
+# as naive UTC), compared with the reaping host's: hosts must keep NTP time (a skew of more
+# than the grace period would reap a claim in its first milliseconds).
+
+
+@functools.cache
+def _storage_class() -> type[optuna.storages.RDBStorage]:
+    import optuna
+    from optuna.storages._rdb import models
+    from optuna.storages._rdb.storage import _create_scoped_session
+    from optuna.trial import TrialState
+
+    class _RDBStorage(optuna.storages.RDBStorage):
+        """Optuna's RDB storage, whose stale trials include a claim that never beat."""
+
+        def _get_stale_trial_ids(self, study_id: int) -> list[int]:
+            stale = super()._get_stale_trial_ids(study_id)
+            assert self.heartbeat_interval is not None
+            grace = self.grace_period or 2 * self.heartbeat_interval
+            now = datetime.now(UTC).replace(tzinfo=None)  # as Optuna stores it
+            cutoff = now - timedelta(seconds=grace)
+            trial = models.TrialModel
+            with _create_scoped_session(self.scoped_session, True) as session:
+                never_beat = (
+                    session.query(trial.trial_id)
+                    .filter(trial.study_id == study_id)
+                    .filter(trial.state == TrialState.RUNNING)
+                    .filter(trial._datetime_start_utc < cutoff)
+                    .filter(~trial.heartbeats.any())
+                    .all()
+                )
+            return stale + [row[0] for row in never_beat if row[0] not in stale]
+
+    return _RDBStorage
+
+
+# -- Idempotent re-queues -------------------------------------------------------------------------
+# A re-queue (a stale trial's, an interrupted one's, a failed cell's) checks, while it holds the
+# study's queue lock, that no WAITING, RUNNING, COMPLETE or PRUNED copy of the cell x seed (a
+# search trial: of its lineage) exists before it adds one. A retry after a reply lost past the
+# commit finds the copy and adds nothing. The lock: PostgreSQL's session advisory lock (released
+# by the server when the holder dies), a file lock beside a SQLite file (one host), none on
+# MySQL. A duplicate that still slips through (a lock lost with its connection) is cancelled by
+# the worker that claims it (``cancel_if_duplicate``).
+
+_LIVE = ("WAITING", "RUNNING", "COMPLETE", "PRUNED")
+_DONE = ("RUNNING", "COMPLETE", "PRUNED")
+_LOCK_SPACE = 0x636F7073  # "cops": the advisory locks' key space, above the study id
+
+
+def _rdb(study: optuna.Study) -> optuna.storages.RDBStorage:
+    storage: Any = study._storage
+    return storage._backend if hasattr(storage, "_backend") else storage
+
+
+@contextlib.contextmanager
+def queue_lock(study: optuna.Study) -> Iterator[None]:
+    """Hold the study's queue lock: enqueues, re-queues and duplicate checks run one at a time."""
+    import sqlalchemy
+
+    engine = _rdb(study).engine
+    path = sqlite_path(engine.url.render_as_string(hide_password=False))
+    if path is not None:
+        with file_lock(path.with_name(path.name + ".queue.lock")):
+            yield
+        return
+    if engine.dialect.name != "postgresql":
+        yield
+        return
+    key = (_LOCK_SPACE << 31) + study._study_id
+    with engine.connect() as conn:
+        conn.execute(sqlalchemy.text("SELECT pg_advisory_lock(:k)"), {"k": key})
+        conn.commit()
+        try:
+            yield
+        finally:
+            # A connection cut meanwhile took the lock with it.
+            with contextlib.suppress(sqlalchemy.exc.SQLAlchemyError):
+                conn.execute(sqlalchemy.text("SELECT pg_advisory_unlock(:k)"), {"k": key})
+                conn.commit()
+
+
+def _identity(trial: optuna.trial.FrozenTrial) -> tuple[Any, Any] | None:
+    cell, seed = trial.user_attrs.get(schema.ATTR_CELL), trial.user_attrs.get(schema.ATTR_SEED)
+    return None if cell is None or seed is None else (cell, seed)
+
+
+def _lineage(trial: optuna.trial.FrozenTrial) -> set[int]:
+    return {*trial.system_attrs.get(schema.SYS_RETRY_HISTORY, []), trial.number}
+
+
+def requeue(
+    study: optuna.Study, failed: optuna.trial.FrozenTrial, *, max_retry: int | None
+) -> bool:
+    """Queue a WAITING copy of the FAIL'ed trial ``failed`` (same params, user attrs and
+    lineage), unless it ran out of retries or a live copy exists; whether one was added."""
+    import optuna
+    from optuna.trial import TrialState
+
+    history = [*failed.system_attrs.get(schema.SYS_RETRY_HISTORY, []), failed.number]
+    if max_retry is not None and max_retry < len(history):
+        return False
+    search = study.user_attrs.get(schema.STUDY_MODE) == "search"
+    identity = None if search else _identity(failed)
+    with queue_lock(study):
+        for t in study.get_trials(deepcopy=False):
+            if t.number == failed.number or t.state.name not in _LIVE:
+                continue
+            if (identity is not None and _identity(t) == identity) or failed.number in _lineage(t):
+                return False
+        study.add_trial(
+            optuna.create_trial(
+                state=TrialState.WAITING,
+                params=failed.params,
+                distributions=failed.distributions,
+                user_attrs=failed.user_attrs,
+                system_attrs={
+                    **failed.system_attrs,
+                    schema.SYS_FAILED_TRIAL: history[0],
+                    schema.SYS_RETRY_HISTORY: history,
+                },
+            )
+        )
+    fault_point("requeued", engine=_rdb(study).engine)
+    return True
+
+
+class RequeueStale:
+    """The storage's stale-trial callback: ``requeue`` each trial failed as stale (retried
+    here, since ``fail_stale_trials`` would not call it again for a trial it already failed)."""
+
+    def __init__(self, max_retry: int | None) -> None:
+        self.max_retry = max_retry
+
+    def __call__(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        retry_transient(
+            lambda: requeue(study, trial, max_retry=self.max_retry), what="re-queue stale trial"
+        )
+
+
+def cancel_if_duplicate(study: optuna.Study, trial_id: int) -> str | None:
+    """FAIL the claimed grid trial ``trial_id`` when its cell x seed is already COMPLETE or
+    PRUNED, or RUNNING in another trial; the reason recorded as its error, or None.
+
+    Under the queue lock, so that of two copies claimed at once exactly one goes on.
+    """
+    from optuna.trial import TrialState
+
+    storage = study_storage(study)
+    with queue_lock(study):
+        mine = storage.get_trial(trial_id)
+        identity = _identity(mine)
+        if identity is None:
+            return None
+        for t in study.get_trials(deepcopy=False):
+            if t.number != mine.number and t.state.name in _DONE and _identity(t) == identity:
+                why = (
+                    f"duplicate: cell {identity[0]} seed {identity[1]} is already "
+                    f"{t.state.name} as trial {t.number}"
+                )
+                storage.set_trial_user_attr(trial_id, schema.ATTR_ERROR, why)
+                storage.set_trial_state_values(trial_id, state=TrialState.FAIL)
+                return why
+    return None

@@ -36,6 +36,7 @@ __all__ = [
     "Tracker",
     "default_tracking_uri",
     "git_sha",
+    "source_tags",
 ]
 
 #: MLflow run status for each final Optuna state (PRUNED is a normal end, not a failure).
@@ -70,6 +71,31 @@ def git_sha() -> str:
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else "unknown"
+
+
+def source_tags() -> dict[str, str]:
+    """MLflow's standard tags for a run ``cops`` creates: the commit, the program, the user.
+
+    MLflow's fluent API sets them from ``sys.argv``; runs created through ``MlflowClient``
+    get none unless they are given, and the UI's overview then shows no source or commit.
+    """
+    import getpass
+
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):  # no login name (a container's numeric uid)
+        user = "unknown"
+    return {
+        schema.MLFLOW_GIT_COMMIT: git_sha(),
+        schema.MLFLOW_SOURCE_NAME: "cops-sweep",
+        schema.MLFLOW_SOURCE_TYPE: "LOCAL",
+        schema.MLFLOW_USER: user,
+    }
+
+
+def _default_note(tags: Mapping[str, Any]) -> str:
+    label, seed = tags.get(schema.TAG_LABEL, "?"), tags.get(schema.TAG_SEED, "?")
+    return f"**{label}**, seed {seed}, trial {tags.get(schema.TAG_TRIAL, '?')}"
 
 
 def check_tracking_uri(uri: str) -> None:
@@ -170,6 +196,25 @@ def _parent_run_id(client: MlflowClient, experiment_id: str) -> str | None:
     return str(runs[0].info.run_id) if runs else None
 
 
+def _raise_if_refused(exc: Exception, uri: str) -> None:
+    """A ``TrackingError`` (one line, no password) for a server's 401 or 403, before any
+    trial is claimed; other errors are left to the caller."""
+    from mlflow.exceptions import MlflowException
+
+    if not isinstance(exc, MlflowException):
+        return
+    code = exc.get_http_status_code()
+    if code not in (401, 403):
+        return
+    user = os.environ.get("MLFLOW_TRACKING_USERNAME")
+    who = f"user {user!r}" if user else "no credentials"
+    raise TrackingError(
+        f"{mask_url(uri)} refused {who} (HTTP {code}): set MLFLOW_TRACKING_USERNAME and "
+        "MLFLOW_TRACKING_PASSWORD to a user of its basic auth with access to the experiments",
+        field="tracking-uri",
+    ) from None
+
+
 class Tracker:
     """The MLflow side of one study, through an ``MlflowClient`` bound to ``uri``."""
 
@@ -194,7 +239,11 @@ class Tracker:
             # doing that at once collide ("duplicate column"), hence the lock.
             with _sqlite_lock(self.uri):
                 client = MlflowClient(tracking_uri=self.uri)
-                client.search_experiments(max_results=1)  # forces the store to initialise
+                try:
+                    client.search_experiments(max_results=1)  # forces the store to initialise
+                except Exception as exc:
+                    _raise_if_refused(exc, self.uri)
+                    raise
             self._client = client
         return self._client
 
@@ -218,7 +267,12 @@ class Tracker:
                     exp_id = client.create_experiment(
                         self.study,
                         artifact_location=self.artifact_location(),
-                        tags={schema.TAG_STUDY: self.study, schema.TAG_PROFILE: self.profile},
+                        tags={
+                            schema.TAG_STUDY: self.study,
+                            schema.TAG_PROFILE: self.profile,
+                            schema.MLFLOW_NOTE: description,
+                            schema.MLFLOW_EXPERIMENT_KIND: schema.EXPERIMENT_KIND_TRAINING,
+                        },
                     )
                 except MlflowException:  # created by another process meanwhile
                     exp = client.get_experiment_by_name(self.study)
@@ -244,7 +298,8 @@ class Tracker:
                         schema.TAG_STUDY: self.study,
                         schema.TAG_PROFILE: self.profile,
                         schema.TAG_GIT_SHA: git_sha(),
-                        "mlflow.note.content": description,
+                        **source_tags(),
+                        schema.MLFLOW_NOTE: description,
                         **(tags or {}),
                     },
                 )
@@ -314,20 +369,28 @@ class Tracker:
         run_name: str,
         tags: Mapping[str, Any],
         params: Mapping[str, Any],
+        note: str | None = None,
     ) -> str:
-        """Create a child run with ``tags`` and the flattened config as params; its id."""
+        """Create a child run with ``tags`` and the flattened config as params; its id.
+
+        The run carries MLflow's standard source tags (``source_tags``) and ``note`` as its
+        description (default: its label, seed and trial number; ``publish_tables`` rewrites
+        it with the cell's overrides and the checkpoint its test metrics come from).
+        """
         from mlflow.entities import Param
 
         if self.experiment_id is None or self.parent_run_id is None:
             self.ensure_study()
         assert self.experiment_id is not None and self.parent_run_id is not None
         all_tags = {
-            "mlflow.parentRunId": self.parent_run_id,
+            schema.MLFLOW_PARENT_RUN_ID: self.parent_run_id,
             schema.TAG_ROLE: schema.ROLE_TRIAL,
             schema.TAG_STUDY: self.study,
             schema.TAG_PROFILE: self.profile,
             schema.TAG_STATE: "RUNNING",
             schema.TAG_GIT_SHA: git_sha(),
+            **source_tags(),
+            schema.MLFLOW_NOTE: note if note is not None else _default_note(tags),
             **{k: str(v) for k, v in tags.items()},
         }
         run = self.client.create_run(self.experiment_id, run_name=run_name, tags=all_tags)
@@ -389,8 +452,25 @@ class Tracker:
             client.log_artifact(run_id, str(best), artifact_path="checkpoints")
         panels = folder / "panels"
         if panels.is_dir():
+            label = client.get_run(run_id).data.tags.get(schema.TAG_LABEL, "")
             for png in sorted(panels.glob("*.png")):
                 client.log_artifact(run_id, str(png), artifact_path="panels")
+                self._log_panel_image(run_id, png, label)
+
+    def _log_panel_image(self, run_id: str, png: Path, label: str) -> None:
+        """A panel as an MLflow image under ``panel/<condition>`` at step 0, titled with the
+        run's label: MLflow's image view lines up one key across the runs it compares."""
+        import cv2
+        import numpy as np
+
+        # deferred: OpenCV, for the panels only.
+        from cops.viz import titled
+
+        panel = cv2.imread(str(png), cv2.IMREAD_COLOR)
+        if panel is None:
+            return
+        rgb = np.ascontiguousarray(titled(panel, label)[..., ::-1])  # BGR -> RGB
+        self.client.log_image(run_id, rgb, key=f"panel/{png.stem}", step=0)
 
     def mark(self, run_id: str, *, state: str, status: str, error: str | None = None) -> None:
         """Correct a run's end state (a pruned run Lightning marked FAILED, a dead worker's)."""

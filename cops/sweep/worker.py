@@ -17,7 +17,9 @@ exception -> FAIL with the error in the trial's user attrs and on the MLflow run
 worker goes on (a lost connection that outlived the retries re-queues the trial, up to
 ``max_retry`` times); SIGINT/SIGTERM -> the trial is FAIL'ed and re-queued at once (no heartbeat
 wait), its run KILLED, and the worker stops. Checkpoints live in a folder keyed by cell and
-seed, so every retry resumes from the last epoch of any earlier attempt.
+seed, a cache of their copies on the trial's MLflow run (``checkpoints.py``), so every retry,
+on any host, resumes from the last epoch of any earlier attempt. A claimed copy of a cell x
+seed that is already done or running elsewhere is cancelled, not trained twice.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import math
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 import traceback
@@ -42,12 +45,17 @@ from cops import schema
 from cops._util import mask_url
 from cops.config import flatten
 from cops.errors import StorageError
+from cops.sweep._faults import fault_point
 from cops.sweep.cells import trial_hash
-from cops.sweep.objectives import Objective, TrialContext, fit_objective, read_checkpoint_epoch
+from cops.sweep.checkpoints import CheckpointSync, prepare_resume, remove_uploads
+from cops.sweep.devices import HostSlot, apply_threads, choose_threads, device_label, usable_cpus
+from cops.sweep.objectives import Objective, TrialContext, fit_objective
 from cops.sweep.storage import (
+    cancel_if_duplicate,
     heartbeat_storage,
     is_transient,
     register_host,
+    requeue,
     retry_transient,
     study_storage,
     trial_storage_id,
@@ -64,6 +72,10 @@ if TYPE_CHECKING:
 __all__ = ["Interrupted", "TrialOutcome", "WorkerReport", "claim_next", "run_worker"]
 
 log = logging.getLogger(__name__)
+
+
+class _Duplicate(Exception):
+    """The claimed trial's cell x seed is done or running elsewhere: it was cancelled."""
 
 
 class Interrupted(BaseException):
@@ -103,6 +115,7 @@ def claim_next(study: optuna.Study) -> int | None:
         if retry_transient(
             functools.partial(try_claim, storage, trial_storage_id(t)), what="claim"
         ):
+            fault_point("claimed")  # the claim window: RUNNING, no heartbeat yet
             return trial_storage_id(t)
     return None
 
@@ -205,6 +218,8 @@ def run_worker(
     poll_interval: float = 2.0,
     max_trials: int | None = None,
     on_outcome: Callable[[TrialOutcome], None] | None = None,
+    threads: int | None = None,
+    size_threads: bool = False,
 ) -> WorkerReport:
     """Run trials of ``sweep`` until none is WAITING or RUNNING (``forever``: keep polling).
 
@@ -213,10 +228,16 @@ def run_worker(
     go to the objective (``TrialContext.options``). Raises ``SpecError`` when the study does
     not exist (enqueue it with ``cops-sweep run SPEC --workers 0``) and ``KeyboardInterrupt``
     after a signal.
+
+    ``threads`` fixes the intra-op threads (``--threads``); ``size_threads`` (what
+    ``cops-sweep worker`` passes) sizes them before each trial from the cores this worker may
+    use and the workers on its host (``cops.sweep.devices``), unless ``OMP_NUM_THREADS`` is
+    set. Neither: the calling process's threads are left as they are.
     """
     import optuna
 
-    study = sweep.study()
+    # A worker may start while the database is cut or restarting: its start retries too.
+    study = retry_transient(sweep.study, what="worker start")
     if study is None:
         sweep.check_overrides()
         raise StorageError(
@@ -224,8 +245,9 @@ def run_worker(
             f"(cops-sweep run {sweep.source} --profile {sweep.profile} --workers 0)",
             field="storage",
         )
-    register_host(study, sweep.storage_url)
-    if study.user_attrs.get(schema.STUDY_SPEC_HASH) not in (None, sweep.spec_hash):
+    retry_transient(lambda: register_host(study, sweep.storage_url), what="worker start")
+    enqueued_with = retry_transient(lambda: study.user_attrs, what="worker start")
+    if enqueued_with.get(schema.STUDY_SPEC_HASH) not in (None, sweep.spec_hash):
         log.warning(
             "%s differs from the spec %s was enqueued with; trials whose cells changed will "
             "fail as stale (run the sweep again to re-enqueue)",
@@ -236,7 +258,7 @@ def run_worker(
     tracker = Tracker(sweep.tracking_uri, study=sweep.name, profile=sweep.profile)
     tracker.ensure_study(description=sweep.spec.description)
     report = WorkerReport(outcomes=[])
-    with _stop_on_signals() as stop:
+    with _stop_on_signals() as stop, HostSlot():  # counted by its host's other workers
         try:
             while max_trials is None or len(report.outcomes) < max_trials:
                 stop.check()
@@ -258,6 +280,8 @@ def run_worker(
                     with stop.interruptible():
                         time.sleep(poll_interval)
                     continue
+                if size_threads or threads is not None:
+                    _size_threads(threads)
                 outcome = _run_trial(
                     sweep, study, trial_id, tracker, objective, options or {}, stop
                 )
@@ -296,20 +320,34 @@ def _run_trial(
         fit_seconds = 0.0
         interrupted: BaseException | None = None
         lost_connection = False
+        cancelled = False
+        sync: CheckpointSync | None = None
         try:
             _reconcile_retry(frozen, tracker, storage, trial_id)
+            if not sweep.is_search:  # a copy of a cell x seed done or running elsewhere
+                duplicate = retry_transient(
+                    lambda: cancel_if_duplicate(study, trial_id), what=f"trial {number}"
+                )
+                if duplicate is not None:
+                    raise _Duplicate(duplicate)
             sweep.reseed_sampler(study, number)
             trial = optuna.Trial(study, trial_id)
             setup = sweep.setup_trial(trial)
             ckpt_dir = sweep.ckpt_dir(setup.cell_id, setup.seed)
-            last_epoch = read_checkpoint_epoch(ckpt_dir / "last.ckpt")
-            resume = None if last_epoch is None else last_epoch + 1
+            # The local last.ckpt if sound, else the latest one uploaded by an earlier attempt.
+            resumed = prepare_resume(
+                tracker, cell=setup.cell_id, seed=setup.seed, ckpt_dir=ckpt_dir, number=number
+            )
+            resume = None if resumed is None else resumed.epoch
             attrs: dict[str, Any] = {
                 schema.ATTR_GIT_SHA: git_sha(),
                 schema.ATTR_WORKER: f"{socket.gethostname()}:{os.getpid()}",
+                schema.ATTR_DEVICE: device_label(),
+                schema.ATTR_THREADS: _threads_now(),
             }
-            if resume is not None:
-                attrs[schema.ATTR_RESUME_EPOCH] = resume
+            if resumed is not None:
+                attrs[schema.ATTR_RESUME_EPOCH] = resumed.epoch
+                attrs[schema.ATTR_RESUMED_FROM] = resumed.attr()
             if sweep.is_search:
                 attrs.update(
                     {
@@ -337,7 +375,16 @@ def _run_trial(
                     schema.TAG_SEED: setup.seed,
                     schema.TAG_TRIAL: number,
                     schema.TAG_CONFIG_HASH: trial_hash(setup.config),
+                    schema.TAG_DEVICE: device_label(),
                     **({} if resume is None else {schema.TAG_RESUME_EPOCH: resume}),
+                    **(
+                        {}
+                        if resumed is None
+                        else {
+                            schema.TAG_RESUMED_FROM_RUN: resumed.run_id or "local",
+                            schema.TAG_RESUMED_FROM_EPOCH: resumed.epoch,
+                        }
+                    ),
                 },
                 params=flatten(setup.config),
             )
@@ -364,7 +411,7 @@ def _run_trial(
             )
             t0 = time.perf_counter()
             try:
-                with stop.interruptible():
+                with CheckpointSync(tracker, run_id, ckpt_dir) as sync, stop.interruptible():
                     result = objective(ctx)
             finally:
                 fit_seconds = time.perf_counter() - t0
@@ -377,6 +424,8 @@ def _run_trial(
                 )
             value = metrics[key]
             state = TrialState.COMPLETE
+        except _Duplicate as exc:  # already FAIL'ed, with the reason, by cancel_if_duplicate
+            state, error, cancelled = TrialState.FAIL, str(exc), True
         except optuna.TrialPruned as exc:
             state, error = TrialState.PRUNED, str(exc) or "pruned"
         except (KeyboardInterrupt, SystemExit, Interrupted) as exc:
@@ -394,7 +443,7 @@ def _run_trial(
         final[schema.ATTR_ERROR] = error
     elif state == TrialState.PRUNED:
         final[schema.ATTR_PRUNED] = error
-    recorded = _record(study, trial_id, state, value, final)
+    recorded = cancelled or _record(study, trial_id, state, value, final)
     if recorded and interrupted is not None:
         _requeue(study, trial_id)
     elif recorded and lost_connection:
@@ -411,6 +460,8 @@ def _run_trial(
                 traceback_text=trace,
                 tags={schema.TAG_FIT_SECONDS: f"{fit_seconds:.3f}"},
             )
+            if recorded and state != TrialState.FAIL and sync is not None and sync.uploaded:
+                remove_uploads(tracker, run_id)  # its best.ckpt is the result now
         except Exception as exc:  # tracking is best effort; the Optuna record is the truth
             log.warning("trial %d: MLflow: %s", number, _one_line(exc))
     outcome = TrialOutcome(
@@ -482,15 +533,12 @@ def _record(
 
 def _requeue(study: optuna.Study, trial_id: int, *, max_retry: int | None = None) -> None:
     """Re-queue a FAIL'ed trial now, as the heartbeat retry would after the grace period:
-    an interrupted one always, one that lost its connection up to ``max_retry`` times."""
-    from optuna.storages import RetryHeartbeatStaleTrialCallback
-
-    callback = RetryHeartbeatStaleTrialCallback(max_retry=max_retry)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # ExperimentalWarning: the callback is experimental
-        retry_transient(
-            lambda: callback(study, study_storage(study).get_trial(trial_id)), what="re-queue"
-        )
+    an interrupted one always, one that lost its connection up to ``max_retry`` times
+    (idempotent: a retry after a lost reply finds the copy and adds none)."""
+    retry_transient(
+        lambda: requeue(study, study_storage(study).get_trial(trial_id), max_retry=max_retry),
+        what="re-queue",
+    )
 
 
 def _reconcile_retry(
@@ -517,12 +565,30 @@ def _reconcile_retry(
             storage.set_trial_user_attr(trial_id, key, None)
 
 
+_last_threads: int | None = None
+
+
+def _size_threads(explicit: int | None) -> None:
+    """Size the intra-op threads before a trial (workers on the host may have come or gone)."""
+    global _last_threads
+    choice = choose_threads(explicit)
+    apply_threads(choice)
+    if choice.threads != _last_threads:
+        log.info("threads: %d (%s)", choice.threads, choice.source)
+        _last_threads = choice.threads
+
+
+def _threads_now() -> int | None:
+    torch = sys.modules.get("torch")
+    return int(torch.get_num_threads()) if torch is not None else _last_threads
+
+
 def worker_env(workers: int) -> dict[str, str]:
-    """Environment for one of ``workers`` local worker processes: CPU threads split evenly
-    (unless the user pinned them), so N trainings do not fight over every core."""
+    """Environment for one of ``workers`` local worker processes: the cores this process may
+    use split evenly (unless the user pinned them), so N trainings do not fight over them."""
     env = dict(os.environ)
     if "OMP_NUM_THREADS" not in env:
-        threads = max(1, (os.cpu_count() or 1) // max(1, workers))
+        threads = max(1, usable_cpus() // max(1, workers))
         env["OMP_NUM_THREADS"] = str(threads)
         env["MKL_NUM_THREADS"] = str(threads)
     env.setdefault("PYTHONUNBUFFERED", "1")

@@ -75,7 +75,7 @@ def _plot_line(table: Table, plot: PlotSpec) -> Figure:
                 points.sort(key=lambda p: p[0])
                 if points:
                     colour = _COLOURS[g % len(_COLOURS)]
-                    label = group.text.text if group is not None else "mean over seeds"
+                    label = group.text.text if group is not None else _series(table)
                     ax.errorbar(
                         [p[0] for p in points],
                         [p[1].mean or 0.0 for p in points],  # means are set: filtered above
@@ -188,10 +188,16 @@ def _plot_bars(table: Table, plot: PlotSpec) -> Figure:
     return fig
 
 
+def _series(table: Table) -> str:
+    """The legend of a line without a column group: a mean only when there are seeds."""
+    seeds = len(table.seeds)
+    return f"mean over {seeds} seeds" if seeds > 1 else "one seed"
+
+
 def _caption(fig: Figure, table: Table) -> None:
     seeds = len(table.seeds)
     note = f"error bars: std over {seeds} seeds" if seeds > 1 else "one seed per cell"
-    fig.suptitle(note, fontsize=8, color="0.4")
+    fig.suptitle(f"test split; {note}", fontsize=8, color="0.4")
 
 
 def plot_table(table: Table, out_dir: str | Path) -> list[Path]:

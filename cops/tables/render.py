@@ -5,8 +5,9 @@ Formatting rules shared by every format:
 * one seed: the value in the paper's style (``2.411``); several seeds: ``mean ± std (n=k)``
   where k counts the complete seeds; an entry without a result prints ``—``, and one whose
   row has no cell in that group (a network the dataset does not run) prints nothing;
-* best **bold** and second best underlined (Markdown ``**x**`` / ``<u>x</u>``, LaTeX
-  ``\\textbf`` / ``\\underline``) on the mean;
+* best **bold** and second best marked on the mean: Markdown ``**x**`` / ``_x_`` (italic: the
+  paper underlines, but Markdown has no underline, and MLflow's Markdown preview prints
+  ``<u>`` literally), LaTeX ``\\textbf`` / ``\\underline``;
 * ``†`` after an entry whose Welch test against its reference gives p below the spec's level;
 * a group with ``compare_to`` prints its signed difference: ``2.347 (-0.014)``; in LaTeX red
   for an improvement, blue for a degradation, black for 0.000 (the paper's colours);
@@ -113,7 +114,7 @@ def _entry_markdown(entry: Entry | None, metric: MetricColumn, table: Table) -> 
         return MISSING
     d = metric.decimals
     mean = _num(entry.mean, d)
-    text = f"**{mean}**" if entry.rank == 1 else f"<u>{mean}</u>" if entry.rank == 2 else mean
+    text = f"**{mean}**" if entry.rank == 1 else f"_{mean}_" if entry.rank == 2 else mean
     if entry.expected > 1 and entry.std is not None:
         text += f" ± {_num(entry.std, d)}"
     if entry.delta is not None:
@@ -172,16 +173,26 @@ def _notes(table: Table) -> list[tuple[str, str]]:
     if _any(table, lambda e: e.rank is not None):
         notes.append(
             (
-                "**Bold**: the best, <u>underline</u>: the second best in each column "
+                "**Bold**: the best, _italic_: the second best in each column "
                 "(equal printed values share a mark).",
                 r"\textbf{Bold}: The best, \underline{Underline}: The second-best",
             )
         )
+    split = "Metrics on the test split (`test/<condition>/<metric>`)"
     if len(table.seeds) > 1:
         notes.append(
             (
-                f"Mean ± std over seeds {list(table.seeds)}; n = complete seeds.",
-                rf"Mean $\pm$ std over seeds {list(table.seeds)}; $n$ = complete seeds.",
+                f"{split}: mean ± std over seeds {list(table.seeds)}; n = complete seeds.",
+                rf"Test split: mean $\pm$ std over seeds {list(table.seeds)}; "
+                "$n$ = complete seeds.",
+            )
+        )
+    else:
+        seed = f" (seed {table.seeds[0]})" if table.seeds else ""
+        notes.append(
+            (
+                f"{split}: one seed per cell{seed}.",
+                f"Test split: one seed per cell{seed}.",
             )
         )
     if _any(table, lambda e: e.delta is not None):

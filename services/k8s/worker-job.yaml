@@ -11,6 +11,12 @@
 # A pod that dies mid-trial (preemption, OOM) leaves its trial RUNNING; once its heartbeat is
 # stale another worker fails it and re-queues it, and the retry resumes from the checkpoint
 # folder on the shared `cops-runs` volume (ReadWriteMany).
+#
+# Devices: the GPU limit below is what the pod sees (the device plugin sets its
+# CUDA_VISIBLE_DEVICES), so each worker trains on its own GPU. Threads: the worker sizes them
+# to the pod's CPU limit (its cgroup quota), no OMP_NUM_THREADS needed. For DDP trials on 2
+# GPUs a pod, set `nvidia.com/gpu: 2` and give the coordinator and the workers the same
+# `--set trainer.strategy=ddp --set trainer.devices=2` (they are part of the study's identity).
 apiVersion: batch/v1
 kind: Job
 metadata:
@@ -42,7 +48,10 @@ spec:
             - name: COPS_RUNS_DIR
               value: /app/cops-runs
           resources:
+            requests:
+              cpu: "8"
             limits:
+              cpu: "8"  # the worker's torch threads: 8 (its cgroup quota)
               nvidia.com/gpu: 1
           volumeMounts:
             - {name: data, mountPath: /app/data}

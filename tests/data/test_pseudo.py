@@ -17,6 +17,7 @@ from cops.data.pseudo import (
     default_model_id,
     precompute,
 )
+from cops.data.vivid import VIVID_SEQUENCES
 from cops.errors import DataError
 from tests.helpers.cli import one_line_error, run_cli
 from tests.helpers.models import tiny_depth_anything as _tiny_model
@@ -101,7 +102,10 @@ def test_cli_precomputes_with_the_tiny_model(
     args = ["--dataset", "vivid", "--model", str(tiny_dir), "--input-size", "32"]
     assert run_cli("pseudo-depth", str(vivid_copy), *args) == 0
     cache = vivid_copy / "pseudo_depth" / "depth-anything-v2-metric-tiny"
-    thermal = sorted(p for p in vivid_copy.glob("*/Thermal/*.png"))
+    served = {s for group in VIVID_SEQUENCES.values() for s in group}  # not the varying source
+    thermal = sorted(
+        p for p in vivid_copy.glob("*/Thermal/*.png") if p.parent.parent.name in served
+    )
     cached = sorted(cache.glob("*/thermal/*.png"))
     assert len(cached) == len(thermal) > 0
     seq, stem = thermal[0].parent.parent.name, thermal[0].stem

@@ -16,7 +16,7 @@ from cops.data import write_synthetic
 from cops.data.ms2 import MS2_LIST_FILES, MS2_SEQUENCES
 from cops.data.synth import MARKER, _ensure, allocate, ensure_synthetic
 from cops.data.thermal import raw_to_celsius
-from cops.data.vivid import VIVID_SEQUENCES
+from cops.data.vivid import VIVID_LISTS, VIVID_SEQUENCES
 from cops.errors import DataError
 
 
@@ -39,22 +39,27 @@ def _expected_ms2(root: Path) -> set[str]:
         stems = _stems(root / "sync_data" / seq / "thr" / "img_left")
         assert stems and stems == [f"{i:06d}" for i in range(len(stems))]
         for stem in stems:
-            for mod, cache in (("thr", "thermal"), ("rgb", "rgb")):
-                files.add(f"sync_data/{seq}/{mod}/img_left/{stem}.png")
+            for mod in ("thr", "rgb", "nir"):
+                for side in ("img_left", "img_right"):
+                    files.add(f"sync_data/{seq}/{mod}/{side}/{stem}.png")
                 for kind in ("depth", "depth_filtered", "depth_dense"):
                     files.add(f"proj_depth/{seq}/{mod}/{kind}/{stem}.png")
+                files.add(f"odom/{seq}/{mod}/{stem}.txt")
+            for cache in ("thermal", "rgb"):
                 files.add(f"pseudo_depth/synthetic/{seq}/{cache}/{stem}.png")
     return files
 
 
 def _expected_vivid(root: Path) -> set[str]:
-    files = {MARKER, "pseudo_depth/synthetic/model.json"}
-    known = {s for group in VIVID_SEQUENCES.values() for s in group}
+    files = {MARKER, "pseudo_depth/synthetic/model.json", *VIVID_LISTS}
+    known = {s for group in VIVID_SEQUENCES.values() for s in group} | {"indoor_robust_varying"}
     seqs = {p.name for p in root.iterdir() if p.is_dir() and p.name != "pseudo_depth"}
     assert seqs <= known
     for seq in seqs:
-        for name in ("cam_T.txt", "cam_RGB.txt", "Tr_T2RGB.txt", "poses_T.txt", "poses_RGB.txt"):
-            files.add(f"{seq}/{name}")
+        if not seq.endswith("_well_lit"):  # the preparation script copies images and depth
+            for name in ("cam_T.txt", "cam_RGB.txt", "Tr_T2RGB.txt", "poses_T.txt"):
+                files.add(f"{seq}/{name}")
+            files.add(f"{seq}/poses_RGB.txt")
         for stem in _stems(root / seq / "Thermal"):
             files |= {f"{seq}/Thermal/{stem}.png", f"{seq}/RGB/{stem}.png"}
             for d in ("Depth_T", "Depth_RGB", "Depth_T_dense", "Depth_RGB_dense"):
@@ -73,7 +78,12 @@ def test_ms2_tree_matches_the_documented_layout_file_for_file(ms2_root: Path) ->
 def test_vivid_tree_matches_the_documented_layout_file_for_file(vivid_root: Path) -> None:
     assert _tree(vivid_root) == _expected_vivid(vivid_root)
     present = {p.name for p in vivid_root.iterdir() if p.is_dir()} - {"pseudo_depth"}
-    assert present == {s for g in VIVID_SEQUENCES.values() for s in g}  # 30 frames: all 10
+    ours = {s for g in VIVID_SEQUENCES.values() for s in g}
+    assert present == ours | {"indoor_robust_varying"}  # 30 frames: all 10, and the source
+    for name, official in VIVID_LISTS.items():  # only what exists, in the official order
+        listed = (vivid_root / name).read_text().splitlines()
+        assert listed == [s for s in official if s in present]
+    assert (vivid_root / "test_outdoor.txt").read_text() == ""  # no outdoor sequence written
 
 
 def test_ms2_formats(ms2_root: Path) -> None:
@@ -88,13 +98,16 @@ def test_ms2_formats(ms2_root: Path) -> None:
         png = cv2.imread(str(ms2_root / f"proj_depth/{seq}/thr/{kind}/000000.png"), -1)
         assert png.dtype == np.uint16 and png.shape == (64, 160)
     calib = np.load(ms2_root / f"sync_data/{seq}/calib.npy", allow_pickle=True).item()
-    for key in ("K_rgbL", "K_nirL", "K_thrL"):
+    for key in ("K_rgbL", "K_nirL", "K_thrL", "K_rgbR", "K_nirR", "K_thrR"):
         assert calib[key].shape == (3, 3)
+    assert np.array_equal(calib["K_thrR"], calib["K_thrL"])  # rectified pairs
     for key in (
         "R_thrR",
         "T_thrR",
         "R_rgbR",
         "T_rgbR",
+        "R_nirR",
+        "T_nirR",
         "R_nir2thr",
         "T_nir2thr",
         "R_nir2rgb",
@@ -111,7 +124,8 @@ def test_vivid_formats(vivid_root: Path) -> None:
     assert cv2.imread(str(vivid_root / seq / "Thermal/000000.png"), -1).dtype == np.uint16
     assert cv2.imread(str(vivid_root / seq / "RGB/000000.png"), -1).shape == (64, 160, 3)
     gt = np.load(vivid_root / seq / "Depth_T/000000.npy")
-    assert gt.dtype == np.float32 and gt.shape == (64, 160)
+    assert gt.dtype == np.float32 and gt.shape == (128, 320)  # unresized: thermal 640x512
+    assert np.load(vivid_root / seq / "Depth_RGB/000000.npy").shape == (120, 320)  # 640x480
     assert gt[gt > 0].min() > 0 and gt.max() <= 10.0  # metres, no x256, indoor range
     assert np.loadtxt(vivid_root / seq / "cam_T.txt").shape == (3, 3)
     assert np.loadtxt(vivid_root / seq / "Tr_T2RGB.txt").shape == (4, 4)

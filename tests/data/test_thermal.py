@@ -74,8 +74,13 @@ def test_normalisation() -> None:
     assert x.shape == (3, 2, 3) and np.allclose(x, 0.0)
     assert np.allclose(normalize_thermal(np.ones((1, 1), np.float32)), (1 - 0.45) / 0.225)
     rgb = np.broadcast_to(np.array([0.485, 0.456, 0.406]) * 255, (2, 3, 3)).astype(np.float32)
-    y = normalize_rgb(rgb)
+    y = normalize_rgb(rgb, norm="imagenet")
     assert y.shape == (3, 2, 3) and np.allclose(y, 0.0, atol=1e-6)
+    grey = np.full((2, 3, 3), 0.45 * 255, np.float32)  # the official default: 0.45 / 0.225
+    assert np.allclose(normalize_rgb(grey), 0.0, atol=1e-6)
+    assert np.allclose(normalize_rgb(np.full((1, 1, 3), 255.0)), (1 - 0.45) / 0.225)
+    with pytest.raises(ValueError, match="unknown RGB normalisation"):
+        normalize_rgb(grey, norm="coco")
 
 
 def test_dataset_image_is_the_documented_chain(ms2_root: Path) -> None:

@@ -5,12 +5,13 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import torch
 
 from cops.data import build_dataset
-from cops.data.vivid import VIVID_SEQUENCES
+from cops.data.vivid import VIVID_SEQUENCES, VIVID_STEPS
 from cops.errors import DataError
 
 
@@ -22,8 +23,9 @@ def test_items_and_units(vivid_root: Path) -> None:
         assert item[key].shape == (1, 64, 160)  # type: ignore[literal-required]
     assert item["condition"] == "bright"
     seq, stem = item["frame"].split("/")
-    gt = np.load(vivid_root / seq / "Depth_T" / f"{stem}.npy")
-    np.testing.assert_array_equal(item["gt"][0].numpy(), gt)  # metres as stored, no scale
+    gt = np.load(vivid_root / seq / "Depth_T" / f"{stem}.npy")  # unresized: 128x320
+    np.testing.assert_array_equal(item["gt_native"][0].numpy(), gt)  # metres, no scale
+    np.testing.assert_array_equal(item["gt"][0].numpy(), gt[::2, ::2])  # nearest, image grid
     assert float(item["pseudo"].max()) <= 20.0  # the indoor model's cap
 
 
@@ -31,8 +33,12 @@ def test_items_and_units(vivid_root: Path) -> None:
 def test_split_groups_and_conditions(vivid_root: Path, split: str) -> None:
     ds = build_dataset("vivid", root=vivid_root, split=split)
     assert {r.sequence for r in ds.refs} == set(VIVID_SEQUENCES[split])
-    n = sum(len(list((vivid_root / s / "Thermal").glob("*.png"))) for s in VIVID_SEQUENCES[split])
-    assert len(ds) == n  # stride 1, nothing dropped
+    step = VIVID_STEPS[split]
+    n = sum(
+        len(sorted((vivid_root / s / "Thermal").glob("*.png"))[0:-1:step])
+        for s in VIVID_SEQUENCES[split]
+    )
+    assert len(ds) == n  # the official stride within each sequence, its last frame dropped
     expected = {"test_bright": {"bright"}, "test_dark": {"dark"}}.get(split)
     if expected:
         assert {r.condition for r in ds.refs} == expected
@@ -66,20 +72,23 @@ def test_training_sparse_is_drawn_afresh(vivid_root: Path) -> None:
 def test_rgb_modality_reads_the_rgb_view(vivid_root: Path) -> None:
     item = build_dataset("vivid", root=vivid_root, split="val", modality="rgb")[0]
     seq, stem = item["frame"].split("/")
-    gt = np.load(vivid_root / seq / "Depth_RGB" / f"{stem}.npy")
-    np.testing.assert_array_equal(item["gt"][0].numpy(), gt)
+    gt = np.load(vivid_root / seq / "Depth_RGB" / f"{stem}.npy")  # 120x320, the RGB sensor
+    np.testing.assert_array_equal(item["gt_native"][0].numpy(), gt)
+    on_grid = cv2.resize(gt, (160, 64), interpolation=cv2.INTER_NEAREST)
+    np.testing.assert_array_equal(item["gt"][0].numpy(), on_grid)
     K = np.loadtxt(vivid_root / seq / "cam_RGB.txt")
     np.testing.assert_allclose(item["K"].numpy(), K, rtol=1e-6)
 
 
 def test_gt_at_another_resolution_is_resampled_by_nearest(vivid_copy: Path) -> None:
     seq = "indoor_robust_dark"
-    gt = np.load(vivid_copy / seq / "Depth_T" / "000000.npy")
-    big = np.repeat(np.repeat(gt, 2, 0), 2, 1)  # 128x320, like a GT at twice the image size
+    gt = np.load(vivid_copy / seq / "Depth_T" / "000000.npy")  # 128x320
+    big = np.repeat(np.repeat(gt, 2, 0), 2, 1)  # 256x640: four times the image size
     np.save(vivid_copy / seq / "Depth_T" / "000000.npy", big)
     ds = build_dataset("vivid", root=vivid_copy, split="test_dark")
     i = next(i for i, r in enumerate(ds.refs) if r.key == f"{seq}/000000")
-    np.testing.assert_array_equal(ds[i]["gt"][0].numpy(), gt)
+    np.testing.assert_array_equal(ds[i]["gt"][0].numpy(), gt[::2, ::2])
+    np.testing.assert_array_equal(ds[i]["gt_native"][0].numpy(), big)
 
 
 def test_missing_sequences_are_skipped_with_a_warning(

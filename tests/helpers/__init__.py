@@ -12,4 +12,5 @@ from here, never from a ``conftest.py`` or another ``test_*.py`` (``tests/test_l
 - ``batches``: tiny network batches and the synthetic data sets' frame size.
 - ``trained``: one really trained model (a sweep trial), shared by the evaluation and
   prediction tests.
+- ``ui``: the browser tests' stores and servers (``mlflow ui``, ``optuna-dashboard``).
 """

@@ -108,10 +108,20 @@ def free_port() -> int:
 
 class MlflowServer:
     """``mlflow server`` on a loopback port with a PostgreSQL backend store and served
-    artifacts; ``stop``/``start`` restart it on the same port and store."""
+    artifacts; ``stop``/``start`` restart it on the same port and store. ``app_name``
+    (``basic-auth``) and ``env`` (its ``MLFLOW_AUTH_*``) run one of MLflow's server apps."""
 
-    def __init__(self, backend_uri: str, artifacts: Path, log: Path) -> None:
+    def __init__(
+        self,
+        backend_uri: str,
+        artifacts: Path,
+        log: Path,
+        *,
+        app_name: str | None = None,
+        env: Mapping[str, str] | None = None,
+    ) -> None:
         self.backend_uri, self.artifacts, self.log = backend_uri, artifacts, log
+        self.app_name, self.env = app_name, dict(env or {})
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self._proc: subprocess.Popen[bytes] | None = None
@@ -131,11 +141,16 @@ class MlflowServer:
             str(self.port),
             "--workers",
             "1",
+            *(["--app-name", self.app_name] if self.app_name else []),
         ]
         with open(self.log, "ab") as out:
             # Its own process group: the server's uvicorn workers must die with it.
             self._proc = subprocess.Popen(
-                cmd, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+                cmd,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+                env={**os.environ, **self.env},
             )
         self.wait_healthy()
 

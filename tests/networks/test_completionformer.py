@@ -101,19 +101,34 @@ def test_trained_affinities_use_tanh_over_100() -> None:
     with torch.no_grad():
         net.prop_layer.conv_offset_aff.bias[16:] = 50.0  # raw affinity 50 for all 8 neighbours
         out = net(tiny_batch(b=1, h=64, w=64))
-    # Zero offsets, so neighbour k reads p + p_k. TGASS with CompletionFormer's scaling gives
-    # tanh(50 / 100) / gamma (gamma = 0.5 * 8) times the confidence read there (0 outside the
-    # image); the abs-sum stays below 1, so it is not renormalised.
-    conf = F.pad(out.intermediates["confidence"], (1, 1, 1, 1))  # (1, 1, 66, 66)
+    # Zero offsets. TGASS with CompletionFormer's scaling gives tanh(50 / 100) / gamma
+    # (gamma = 0.5 * 8) times the confidence, which the official nlspn_module samples at
+    # p + dp_k = p for every neighbour (its default, non-legacy path); the abs-sum stays
+    # below 1, so it is not renormalised.
+    conf = out.intermediates["confidence"]  # (1, 1, 64, 64)
     aff = out.intermediates["aff"]
     scale = torch.tanh(torch.tensor(0.5)) / (4.0 + 1e-8)
+    for k in range(9):
+        if k == 4:
+            continue
+        torch.testing.assert_close(aff[:, k], scale * conf[:, 0], atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(aff.sum(1), torch.ones_like(aff[:, 0]))
+
+    # "neighbour": neighbour k's confidence is read where it reads the depth, p + p_k (0
+    # outside the image).
+    torch.manual_seed(0)
+    nb = build_completionformer(size="tiny", confidence_at="neighbour").eval()
+    with torch.no_grad():
+        nb.prop_layer.conv_offset_aff.bias[16:] = 50.0
+        out = nb(tiny_batch(b=1, h=64, w=64))
+    conf = F.pad(out.intermediates["confidence"], (1, 1, 1, 1))  # (1, 1, 66, 66)
+    aff = out.intermediates["aff"]
     for k in range(9):
         if k == 4:
             continue
         dy, dx = divmod(k, 3)
         expected = scale * conf[:, 0, dy : dy + 64, dx : dx + 64]
         torch.testing.assert_close(aff[:, k], expected, atol=1e-6, rtol=1e-5)
-    torch.testing.assert_close(aff.sum(1), torch.ones_like(aff[:, 0]))
 
 
 def test_paper_configuration_and_counts() -> None:

@@ -150,3 +150,32 @@ def test_stochastic_depth_drops_whole_branches_in_training_and_scales_in_eval() 
             else:
                 raise AssertionError("a draw neither kept nor dropped the whole branch")
     assert seen == {"kept", "dropped"}
+
+
+def _activations(net: torch.nn.Module) -> dict[str, torch.nn.Module]:
+    """The activation after each conv outside the ResNet blocks: stems, conv6, decoder, the
+    head's first conv."""
+    bb = net.backbone  # type: ignore[attr-defined]
+    head = net.gd_head if hasattr(net, "gd_head") else None  # type: ignore[attr-defined]
+    seqs = {
+        "stem_rgb": bb.stem_rgb,
+        "stem_dep": bb.stem_dep,
+        "conv6": bb.conv6,
+        **{f"dec{i}": getattr(bb, f"dec{i}") for i in (5, 4, 3, 2)},
+        "gd_head.dec1": head.dec1,
+    }
+    return {name: seq[-1] for name, seq in seqs.items()}
+
+
+def test_dyspn_uses_relu_where_nlspn_uses_leaky_relu() -> None:
+    # DySPN/common.py comments its LeakyReLU(0.2) line out: a negative pre-activation passes
+    # no gradient; in NLSPN's (and S2D's) conv_bn_relu it passes 0.2 of it.
+    with torch.device("meta"):
+        dyspn = build_network("dyspn", size="tiny")
+        nlspn = build_network("nlspn", size="tiny")
+    for expect_slope, net in ((0.0, dyspn), (0.2, nlspn)):
+        for name, act in _activations(net).items():
+            x = torch.full((1, 2, 3, 3), -1.5, requires_grad=True)
+            act(x.clone()).sum().backward()
+            assert x.grad is not None
+            assert torch.allclose(x.grad, torch.full_like(x, expect_slope)), name

@@ -112,8 +112,9 @@ def _random_layer(seed: int, **kw: Any) -> NLSPNPropagation:
     return layer
 
 
-def test_layer_matches_naive_loop_with_confidence_read_at_the_neighbour() -> None:
-    layer = _random_layer(3)
+@pytest.mark.parametrize("confidence_at", ["official", "neighbour"])
+def test_layer_matches_naive_loop_with_either_confidence_point(confidence_at: str) -> None:
+    layer = _random_layer(3, confidence_at=confidence_at)
     g = torch.Generator().manual_seed(3)
     b, h, w = 1, 4, 6
     init = 10.0 * torch.rand(b, 1, h, w, generator=g, dtype=torch.float64)
@@ -127,8 +128,10 @@ def test_layer_matches_naive_loop_with_confidence_read_at_the_neighbour() -> Non
     for y in range(h):
         for x in range(w):
             for j, (dy, dx) in enumerate(NEIGHBOURS):
-                sy = y + dy + float(offsets[0, j, 0, y, x])
-                sx = x + dx + float(offsets[0, j, 1, y, x])
+                # official: p + dp_j (a 1x1 deformable conv); neighbour: p + p_j + dp_j
+                gy, gx = (dy, dx) if confidence_at == "neighbour" else (0, 0)
+                sy = y + gy + float(offsets[0, j, 0, y, x])
+                sx = x + gx + float(offsets[0, j, 1, y, x])
                 conf_nb[0, j, y, x] = _bilinear(conf[0, 0], sy, sx)
     weights = _naive_affinity(raw[:, 16:], "TGASS", 4.0, conf_nb)
     assert torch.allclose(res.affinity, weights, atol=1e-10)
@@ -148,6 +151,84 @@ def test_layer_matches_naive_loop_with_confidence_read_at_the_neighbour() -> Non
     assert len(res.iterations) == 2
     assert torch.allclose(res.depth, h_ref, atol=1e-9)
     assert res.offsets.shape == (b, 9, 2, h, w) and (res.offsets[:, 4] == 0).all()
+
+
+@pytest.mark.parametrize("confidence_at", ["official", "neighbour"])
+def test_confidence_is_read_at_the_planted_offset(confidence_at: str) -> None:
+    # Every neighbour's learned offset is planted at (dy, dx) = (1, -2) and the affinities at
+    # a constant: the official default reads the confidence at p + (1, -2) for all eight
+    # neighbours, "neighbour" at p + p_j + (1, -2).
+    layer = NLSPNPropagation(1, confidence_at=confidence_at).double()
+    h, w = 7, 9
+    with torch.no_grad():
+        layer.conv_offset_aff.bias[0:16:2] = 1.0  # o1|o2 hold (dy_j, dx_j) for j = 0..7
+        layer.conv_offset_aff.bias[1:16:2] = -2.0
+        layer.conv_offset_aff.bias[16:] = 0.7
+    conf = torch.arange(1.0, h * w + 1.0, dtype=torch.float64).view(1, 1, h, w) / (h * w)
+    guide = torch.zeros(1, 8, h, w, dtype=torch.float64)
+    res = layer(torch.ones(1, 1, h, w, dtype=torch.float64), guide, confidence=conf)
+    expected = torch.zeros(1, 8, h, w, dtype=torch.float64)
+    for y in range(h):
+        for x in range(w):
+            for j, (dy, dx) in enumerate(NEIGHBOURS):
+                gy, gx = (dy, dx) if confidence_at == "neighbour" else (0, 0)
+                sy, sx = y + gy + 1, x + gx - 2
+                inside = 0 <= sy < h and 0 <= sx < w
+                expected[0, j, y, x] = conf[0, 0, sy, sx] if inside else 0.0
+    raw = torch.full((1, 8, h, w), 0.7, dtype=torch.float64)
+    assert torch.allclose(res.affinity, _naive_affinity(raw, "TGASS", 4.0, expected), atol=1e-12)
+    with pytest.raises(ValueError, match="confidence_at"):
+        NLSPNPropagation(1, confidence_at="legacy")
+
+
+def test_preserve_input_test_mode_keeps_measured_pixels_in_eval_only() -> None:
+    # The official test commands pass --preserve_input, the training commands do not.
+    torch.manual_seed(7)
+    net = build_network("nlspn", size="tiny")
+    assert net.prop.preserve_input == "test" and net.test_time_options() == {
+        "preserve_input": "test"
+    }
+    batch = tiny_batch(b=1, h=24, w=40)
+    sparse = batch["sparse"]
+    m = sparse > 0
+    assert m.any()
+    with torch.no_grad():
+        net.train()
+        trained = net(batch)
+        net.eval()
+        tested = net(batch)
+    # Untrained propagation is the identity: eval returns the measurement at every LiDAR
+    # pixel (exactly), training returns the initial depth there.
+    assert torch.equal(tested.depth[m], sparse[m])
+    init = trained.intermediates["pred_init"].clamp(min=0)
+    assert torch.equal(trained.depth, init)
+    assert not torch.equal(trained.depth[m], sparse[m])
+    never = build_network("nlspn", size="tiny", preserve_input=False)
+    assert never.prop.preserve_input == "never"
+    assert build_network("nlspn", size="tiny", preserve_input=True).prop.preserve_input == (
+        "always"
+    )
+    with pytest.raises(ValueError, match="preserve_input"):
+        build_network("nlspn", size="tiny", preserve_input="sometimes")
+
+
+def test_init_depth_head_ends_in_leaky_relu() -> None:
+    # Official id_dec0 = conv_bn_relu(..., relu=True): LeakyReLU(0.2), so a negative
+    # pre-activation passes 0.2 of its gradient (ReLU would pass none).
+    torch.manual_seed(8)
+    net = build_network("nlspn", size="tiny", preserve_input=False)
+    head = net.id_head
+    assert head.act == "leaky"
+    with torch.no_grad():
+        head.dec0.bias.fill_(-50.0)  # every pre-activation negative
+    feats = net.backbone(*(tiny_batch(b=1, h=16, w=20)[k] for k in ("image", "sparse")))
+    _, out = head(feats)
+    pre = head.dec0(torch.cat((head.dec1(torch.cat((feats.fd2, feats.fe2), 1)), feats.fe1), 1))
+    assert (pre < 0).all()
+    assert torch.allclose(out, 0.2 * pre)
+    out.sum().backward()
+    assert head.dec0.bias.grad is not None
+    assert torch.allclose(head.dec0.bias.grad, torch.tensor([0.2 * out.numel()]))
 
 
 def test_preserve_input_resets_sparse_pixels_before_every_iteration() -> None:
@@ -172,7 +253,7 @@ def test_preserve_input_resets_sparse_pixels_before_every_iteration() -> None:
 
 def test_untrained_layer_is_the_identity_and_offsets_learn_once_affinities_do() -> None:
     torch.manual_seed(5)
-    net = build_network("nlspn", size="tiny")
+    net = build_network("nlspn", size="tiny", preserve_input=False)
     net.eval()
     batch = tiny_batch(b=1, h=24, w=40)
     with torch.no_grad():

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from cops.networks import build_network
-from cops.networks.s2d import OUTPUT_SCALE
+from cops.networks.s2d import INIT_STD, OUTPUT_SCALE
 from tests.helpers.batches import tiny_batch
 
 
@@ -48,5 +48,12 @@ def test_paper_sizes_and_official_initialisation() -> None:
     assert abs(n18 - 16.0e6) / 16.0e6 < 0.05, n18  # docs/networks.md §2: ICRA19 r18 16.0M
     torch.manual_seed(2)
     tiny = build_network("s2d", size="tiny")
-    w = tiny.backbone.layer3[0].conv1.weight
-    assert abs(float(w.std()) - 0.02) < 0.002  # N(0, 0.02) everywhere, ResNet stages too
+    # The official init_weights at HEAD: N(0, 1e-3) for every conv and transposed conv, the
+    # ResNet stages too (N(0, 0.02) was only in its first commit).
+    assert INIT_STD == 1e-3
+    for name, m in tiny.named_modules():
+        if isinstance(m, (torch.nn.Conv2d, torch.nn.ConvTranspose2d)) and m.weight.numel() > 500:
+            std = float(m.weight.detach().std())
+            assert abs(std - 1e-3) < 2e-4, (name, std)
+            if m.bias is not None:
+                assert not m.bias.detach().any(), name

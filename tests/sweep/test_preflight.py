@@ -101,10 +101,21 @@ ROOT_FIX = {
 # ---------------------------------------------------------------------------------------------
 
 
+@pytest.fixture
+def imagenet_dir(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
+    """COPS_PRETRAINED_DIR with the ResNet-34 file the paper preset's NLSPN names."""
+    folder = tmp_path / "imagenet"
+    folder.mkdir()
+    (folder / "resnet34.pth").write_bytes(b"")  # the preflight checks that it is a file
+    monkeypatch.setenv("COPS_PRETRAINED_DIR", str(folder))
+    return folder
+
+
 @pytest.mark.parametrize(
     ("dataset", "preset", "modality"),
     [("ms2", "synthetic", "thermal"), ("ms2", "paper", "rgb"), ("vivid", "synthetic", "rgb")],
 )
+@pytest.mark.usefixtures("imagenet_dir")
 def test_a_good_tree_passes_with_the_loaders_counts(
     ms2_tree: Path, vivid_tree: Path, dataset: str, preset: str, modality: str
 ) -> None:
@@ -237,6 +248,7 @@ def test_a_missing_cache_is_a_problem_only_when_the_loss_needs_it(ms2_copy: Path
     assert preflight([_cfg(ms2_copy, overrides={"loss.w_pseudo": 0.0})]).ok
 
 
+@pytest.mark.usefixtures("imagenet_dir")
 def test_the_default_cache_follows_the_pseudo_model(ms2_tree: Path) -> None:
     """The paper preset reads pseudo_depth/depth-anything-v2-metric-outdoor-large."""
     cfg = resolve_config("paper", overrides={"data.root": str(ms2_tree)})

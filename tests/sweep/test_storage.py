@@ -23,9 +23,7 @@ def test_sqlite_storage_is_wal_and_read_only_opening_creates_nothing(tmp_path: P
     assert not (tmp_path / "sub").exists()
     storage = open_storage(url, heartbeat_interval=2, grace_period=5)
     assert storage.heartbeat_interval == 2 and storage.grace_period == 5
-    assert (
-        type(storage.heartbeat_stale_trial_callback).__name__ == "RetryHeartbeatStaleTrialCallback"
-    )
+    assert type(storage.heartbeat_stale_trial_callback).__name__ == "RequeueStale"
     optuna.create_study(study_name="s", storage=storage)
     with sqlite3.connect(tmp_path / "sub" / "optuna.db") as conn:
         assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"

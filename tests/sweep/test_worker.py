@@ -8,6 +8,7 @@ from pathlib import Path
 import optuna
 import pytest
 from mlflow.tracking import MlflowClient
+from optuna_dashboard import get_note
 
 from cops import schema
 from cops.sweep import Sweep, TrialContext, list_studies, run_sweep, run_worker, trivial_objective
@@ -140,7 +141,8 @@ def test_queries_on_a_finished_sweep(stores: Path) -> None:
     assert study is not None
     attrs = study.user_attrs
     assert attrs["spec_hash"] == sweep.spec_hash
-    assert [c["cell"] for c in attrs["cells"]] == [r.cell_id for r in refs]
+    note = get_note(study)  # the cells are in the study's note (optuna-dashboard), not attrs
+    assert all(f"| {r.label} | `{r.cell_id}` |" in note for r in refs)
     (info,) = list_studies(sweep.storage_url)
     assert info.name == "tiny@synthetic" and info.counts["COMPLETE"] == 6
     # A trial is reproducible from its params: the same overrides give the same cell.

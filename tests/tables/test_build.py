@@ -76,7 +76,7 @@ def test_one_seed_prints_the_papers_style_with_marks() -> None:
         ["L_base", "-", "2.504", "1.44"],
         ["L_contr", "45", "2.507", "1.47"],
         ["", "60", "**2.434**", "**1.37**"],
-        ["", "90", "<u>2.454</u>", "<u>1.43</u>"],
+        ["", "90", "_2.454_", "_1.43_"],
     ]
     latex = table.to_latex()
     assert r"\multirow{3}{*}{L\_contr} & 45 & 2.507 & 1.47 \\" in latex
@@ -96,9 +96,9 @@ def test_ties_share_a_mark_at_the_printed_precision() -> None:
     )
     table = build_table(SPEC, CELLS, frame(runs), seeds=[0])
     rmse = [row[2] for row in _body(table)]
-    assert rmse == ["**2.400**", "**2.400**", "<u>2.500</u>", "2.600"]
+    assert rmse == ["**2.400**", "**2.400**", "_2.500_", "2.600"]
     mae = [row[3] for row in _body(table)]
-    assert mae == ["**1.00**", "**1.00**", "<u>2.00</u>", "3.00"]
+    assert mae == ["**1.00**", "**1.00**", "_2.00_", "3.00"]
 
 
 def test_a_maximize_metric_ranks_high_values_first() -> None:
@@ -114,8 +114,8 @@ def test_a_maximize_metric_ranks_high_values_first() -> None:
     ):
         rows.append(run(c, 0, {"test/all/delta1": d1, "test/all/rmse": rmse}, trial=i))
     body = _body(build_table(spec, CELLS, frame(rows), seeds=[0]))
-    assert [r[2] for r in body] == ["0.900", "**0.950**", "0.800", "<u>0.930</u>"]
-    assert [r[3] for r in body] == ["**1.000**", "<u>2.000</u>", "3.000", "4.000"]
+    assert [r[2] for r in body] == ["0.900", "**0.950**", "0.800", "_0.930_"]
+    assert [r[3] for r in body] == ["**1.000**", "_2.000_", "3.000", "4.000"]
 
 
 def test_several_seeds_print_mean_std_and_count() -> None:
@@ -131,10 +131,10 @@ def test_several_seeds_print_mean_std_and_count() -> None:
     assert body[0][2] == "2.520 ± 0.020 (n=3)"
     assert body[1][2] == "**2.420** ± 0.028 (n=2)"
     # 0.07 below L_base (std 0.02) on 3 seeds each: Welch p = 0.03, so marked.
-    assert body[2][2] == "<u>2.450</u> ± 0.000† (n=3)"
+    assert body[2][2] == "_2.450_ ± 0.000† (n=3)"
     assert body[3][2:] == ["—", "—"]
     md = table.to_markdown()
-    assert "Mean ± std over seeds [0, 1, 2]; n = complete seeds." in md
+    assert "mean ± std over seeds [0, 1, 2]; n = complete seeds." in md
     assert "—: no result. 8 of 12 runs complete; 4 missing." in md
     latex = table.to_latex()
     assert r"\textbf{2.420} $\pm$ 0.028\,{\scriptsize($n$=2)}" in latex
@@ -280,3 +280,17 @@ def test_a_row_without_a_cell_in_a_group_is_blank_not_missing() -> None:
     assert _body(table) == [["nlspn", "2.100", "3.200"], ["lrru", "**2.000**", ""]]
     assert "no result" not in table.to_markdown()
     assert r"lrru & \textbf{2.000} &  \\" in table.to_latex()
+
+
+def test_markdown_names_its_split_and_seeds_and_marks_what_mlflow_renders() -> None:
+    one = {"L_base": [(2.5, 1.5)], "n=45": [(2.4, 1.4)], "n=60": [(2.3, 1.3)], "n=90": [(2.6, 1.6)]}
+    markdown = build_table(SPEC, CELLS, frame(_runs(one)), seeds=[0]).to_markdown()
+    assert "<u>" not in markdown and "_2.400_" in markdown  # MLflow's preview prints <u> as is
+    assert (
+        "Metrics on the test split (`test/<condition>/<metric>`): one seed per cell (seed 0)."
+        in markdown
+    )
+    assert "mean" not in markdown.lower()
+    two = {k: [v[0], (v[0][0] + 0.1, v[0][1])] for k, v in one.items()}
+    markdown = build_table(SPEC, CELLS, frame(_runs(two)), seeds=[0, 1]).to_markdown()
+    assert "test split" in markdown and "mean ± std over seeds [0, 1]" in markdown

@@ -7,6 +7,7 @@ per cell and seed), then the commands read it back from either store.
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
@@ -61,7 +62,7 @@ def test_table_from_mlflow_and_from_optuna_is_the_same(
     ]
     assert "—" not in markdown  # every run complete: no dash, no missing-runs footnote
     cells = "\n".join(body)  # a best and a second best per column
-    assert cells.count("**") == 4 and cells.count("<u>") == 2
+    assert cells.count("**") == 4 and len(re.findall(r"\b_[0-9.]+_", cells)) == 2
     for fmt in ("latex", "csv"):
         assert _table(runs_dir, capsys, "-f", fmt) == _table(
             runs_dir, capsys, "-f", fmt, "--source", "optuna"

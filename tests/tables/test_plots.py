@@ -82,3 +82,15 @@ def test_a_plot_with_nothing_to_show_writes_nothing(tmp_path: Path) -> None:
             ),
             tmp_path / "b",
         )
+
+
+def test_one_seed_is_not_called_a_mean_and_the_split_is_named() -> None:
+    cells, runs = paper_sweep("ablation_contr")
+    table = build_table(paper_spec("ablation_contr"), cells, runs, seeds=[0])
+    fig = _plot_line(table, table.spec.plots[0])
+    labels = [t.get_text() for ax in fig.axes if (leg := ax.get_legend()) for t in leg.get_texts()]
+    assert labels and not [t for t in labels if "mean" in t], labels
+    assert fig.get_suptitle() == "test split; one seed per cell"
+    assert _plot_line(_three_seeds("ablation_contr"), table.spec.plots[0]).get_suptitle() == (
+        "test split; error bars: std over 3 seeds"
+    )
