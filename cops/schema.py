@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 __all__ = [
+    "ATTR_METRIC_PREFIX",
     "COLUMNS",
     "CONDITIONS",
     "DATASETS",
@@ -38,7 +39,9 @@ __all__ = [
     "TRIAL_ATTRS",
     "CellRef",
     "Direction",
+    "metric_attrs",
     "metric_direction",
+    "trial_metrics",
 ]
 
 # ---------------------------------------------------------------------------------------------
@@ -199,7 +202,10 @@ ATTR_GIT_SHA = "git_sha"
 ATTR_WORKER = "worker"
 ATTR_RUN_ID = "run_id"
 ATTR_RESUME_EPOCH = "resume_epoch"
-ATTR_METRICS = "metrics"
+ATTR_METRICS = "metrics"  # read only: studies written before the metrics were flattened
+#: A final metric as one scalar trial attr (``metric:test/all/rmse``), so that
+#: optuna-dashboard shows it as a column rather than one JSON line per trial.
+ATTR_METRIC_PREFIX = "metric:"
 ATTR_FIT_SECONDS = "fit_seconds"
 ATTR_ERROR = "error"
 ATTR_PRUNED = "pruned"
@@ -240,7 +246,7 @@ TRIAL_ATTRS: tuple[str, ...] = (
     ATTR_WORKER,  # "<host>:<pid>" of the worker that ran it
     ATTR_RUN_ID,  # its MLflow child run
     ATTR_RESUME_EPOCH,  # the epoch it resumed at from its cell x seed checkpoint (absent: fresh)
-    ATTR_METRICS,  # final metrics {"test/day/rmse": ...}: the results survive without MLflow
+    ATTR_METRIC_PREFIX,  # + key: each final metric, so the results survive without MLflow
     ATTR_FIT_SECONDS,
     ATTR_ERROR,  # FAIL: one line
     ATTR_PRUNED,  # PRUNED: the pruner's note
@@ -280,3 +286,20 @@ class CellRef:
     cell_id: str
     overrides: Mapping[str, Any] = field(default_factory=dict)
     config: Mapping[str, Any] = field(default_factory=dict)
+
+
+def metric_attrs(metrics: Mapping[str, float]) -> dict[str, float]:
+    """The trial user attrs holding a trial's final ``metrics``, one scalar per key."""
+    return {ATTR_METRIC_PREFIX + key: float(value) for key, value in metrics.items()}
+
+
+def trial_metrics(attrs: Mapping[str, Any]) -> dict[str, float]:
+    """A trial's final metrics from its user attrs: the flat ``metric:<key>`` scalars, or the
+    one ``metrics`` dict that studies written by earlier versions hold. A cleared attr (None,
+    as a retry leaves the dead attempt's outcome) is no metric."""
+    legacy = attrs.get(ATTR_METRICS)
+    out = {k: float(v) for k, v in legacy.items()} if isinstance(legacy, Mapping) else {}
+    for key, value in attrs.items():
+        if key.startswith(ATTR_METRIC_PREFIX) and value is not None:
+            out[key[len(ATTR_METRIC_PREFIX) :]] = float(value)
+    return out

@@ -178,6 +178,8 @@ class CopsDataModule(LightningDataModule):
             shuffle=shuffle,
             num_workers=workers,
             persistent_workers=workers > 0,
+            # Page-locked batches let the host-to-device copy overlap the step on a GPU.
+            pin_memory=torch.cuda.is_available(),
             generator=generator,
             drop_last=False,
         )

@@ -15,7 +15,7 @@ from __future__ import annotations
 import itertools
 import json
 import shlex
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,6 +37,8 @@ __all__ = [
     "label_for",
     "resolve_cells",
     "resolve_overrides",
+    "run_name",
+    "run_name_leads",
     "trial_hash",
 ]
 
@@ -319,3 +321,39 @@ def check_network_options(configs: Iterable[TrainConfig], *, source: str) -> Non
 def trial_hash(cfg: TrainConfig) -> str:
     """Hash of a trial's full config, seed included (``cops.config_hash`` tag)."""
     return config_hash(cfg)
+
+
+def run_name_leads(labels: Sequence[str]) -> dict[str, str]:
+    """For each row label, the words that tell it apart from the others ("" when none do).
+
+    A label's lead is what follows the longest run of leading words it shares with another
+    label (``L_base + L_contr (n=45)`` against ``... (n=60)``: ``n=45``), without brackets and
+    joining signs. A label that is another's start (``L_base``) leads with itself; when two
+    leads coincide, neither is used.
+    """
+    words = {label: label.split() for label in labels}
+    leads: dict[str, str] = {}
+    for label, mine in words.items():
+        shared = 0
+        for other, theirs in words.items():
+            if other == label:
+                continue
+            n = 0
+            while n < min(len(mine), len(theirs)) and mine[n] == theirs[n]:
+                n += 1
+            shared = max(shared, n)
+        lead = " ".join(mine[shared:]).strip("()[],+ ")
+        leads[label] = lead if lead != label else ""
+    counts: dict[str, int] = {}
+    for lead in leads.values():
+        counts[lead] = counts.get(lead, 0) + 1
+    return {k: v if v and counts[v] == 1 else "" for k, v in leads.items()}
+
+
+def run_name(label: str, seed: Any, number: Any, *, lead: str = "") -> str:
+    """A child run's name: what tells it apart first, so that MLflow's run-name column (about
+    20 characters wide) reads ``n=45 s0 · L_base + L_c…`` rather than ``L_base + L_con…``
+    seven times; the trial number keeps it unique."""
+    if lead:
+        return f"{lead} s{seed} · {label} #{number}"
+    return f"{label} s{seed} #{number}"

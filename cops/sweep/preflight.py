@@ -364,9 +364,12 @@ class _Checker:
                 what = "is not a file"
             else:
                 continue
+            unset = f"${{{PRETRAINED_DIR_VAR}}}" in expanded or f"${PRETRAINED_DIR_VAR}" in expanded
+            if unset:
+                what = f"needs {PRETRAINED_DIR_VAR}, which is not set"
             shown = value if expanded == value else f"{value} ({path})"
             fix = f"check the path, or remove network.options.{name}"
-            if name == "pretrained" and expanded != value:
+            if name == "pretrained" and (expanded != value or unset):
                 # Never train from scratch silently where the authors start from ImageNet.
                 fix = (
                     f"put torchvision's or timm's {path.name} there (set {PRETRAINED_DIR_VAR} to "

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -26,6 +25,7 @@ from cops._util import write_atomic
 from cops.errors import ConfigError
 from cops.sweep._optuna import overrides_text, study_note, write_note
 from cops.sweep._queries import best
+from cops.sweep.cells import run_name, run_name_leads
 from cops.sweep.tracking import Tracker
 from cops.tables.build import Table, build_table
 from cops.tables.plots import plot_table
@@ -148,42 +148,6 @@ def log_on_parent(sweep: Sweep, files: list[Path]) -> str:
     for path in files:
         tracker.client.log_artifact(tracker.parent_run_id, str(path), artifact_path="tables")
     return tracker.parent_run_id
-
-
-def run_name_leads(labels: Sequence[str]) -> dict[str, str]:
-    """For each row label, the words that tell it apart from the others ("" when none do).
-
-    A label's lead is what follows the longest run of leading words it shares with another
-    label (``L_base + L_contr (n=45)`` against ``... (n=60)``: ``n=45``), without brackets and
-    joining signs. A label that is another's start (``L_base``) leads with itself; when two
-    leads coincide, neither is used.
-    """
-    words = {label: label.split() for label in labels}
-    leads: dict[str, str] = {}
-    for label, mine in words.items():
-        shared = 0
-        for other, theirs in words.items():
-            if other == label:
-                continue
-            n = 0
-            while n < min(len(mine), len(theirs)) and mine[n] == theirs[n]:
-                n += 1
-            shared = max(shared, n)
-        lead = " ".join(mine[shared:]).strip("()[],+ ")
-        leads[label] = lead if lead != label else ""
-    counts: dict[str, int] = {}
-    for lead in leads.values():
-        counts[lead] = counts.get(lead, 0) + 1
-    return {k: v if v and counts[v] == 1 else "" for k, v in leads.items()}
-
-
-def run_name(label: str, seed: Any, number: Any, *, lead: str = "") -> str:
-    """A child run's name: what tells it apart first, so that MLflow's run-name column (about
-    20 characters wide) reads ``n=45 s0 · L_base + L_c…`` rather than ``L_base + L_con…``
-    seven times; the trial number keeps it unique."""
-    if lead:
-        return f"{lead} s{seed} · {label} #{number}"
-    return f"{label} s{seed} #{number}"
 
 
 def _ui_link(tracker: Tracker, run_id: str) -> str:

@@ -179,7 +179,7 @@ def _reconcile_run(
         tracker.mark(run_id, state="FAIL", status=status, error=str(error))
         return "failed"
     attrs = trial.user_attrs
-    metrics = attrs.get(schema.ATTR_METRICS) or {}
+    metrics = schema.trial_metrics(attrs)
     cell, seed = attrs.get(schema.ATTR_CELL), attrs.get(schema.ATTR_SEED)
     folder = sweep.ckpt_dir(cell, seed) if cell is not None and seed is not None else None
     tags: dict[str, Any] = {schema.TAG_RECONCILED: "1"}

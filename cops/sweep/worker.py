@@ -46,7 +46,7 @@ from cops._util import mask_url
 from cops.config import flatten
 from cops.errors import StorageError
 from cops.sweep._faults import fault_point
-from cops.sweep.cells import trial_hash
+from cops.sweep.cells import run_name, run_name_leads, trial_hash
 from cops.sweep.checkpoints import CheckpointSync, prepare_resume, remove_uploads
 from cops.sweep.devices import HostSlot, apply_threads, choose_threads, device_label, usable_cpus
 from cops.sweep.objectives import Objective, TrialContext, fit_objective
@@ -368,7 +368,15 @@ def _run_trial(
                 "" if resume is None else f" (resuming at epoch {resume})",
             )
             run_id = tracker.start_trial(
-                run_name=f"{setup.label} s{setup.seed} #{number}",
+                # A grid's name leads with what tells the cell apart, as publishing keeps it.
+                run_name=run_name(
+                    setup.label,
+                    setup.seed,
+                    number,
+                    lead=""
+                    if sweep.is_search
+                    else run_name_leads([c.label for c in sweep.cells()]).get(setup.label, ""),
+                ),
                 tags={
                     schema.TAG_CELL: setup.cell_id,
                     schema.TAG_LABEL: setup.label,
@@ -436,7 +444,7 @@ def _run_trial(
             lost_connection = is_transient(exc)
     seconds = time.perf_counter() - started
     final: dict[str, Any] = {
-        schema.ATTR_METRICS: metrics,
+        **schema.metric_attrs(metrics),
         schema.ATTR_FIT_SECONDS: round(fit_seconds, 3),
     }
     if state == TrialState.FAIL:
@@ -560,8 +568,9 @@ def _reconcile_retry(
                 status="FAILED",
                 error="worker lost (heartbeat stale); retried as a new trial",
             )
-    for key in schema.OUTCOME_ATTRS:
-        if key in frozen.user_attrs:
+    for key, value in frozen.user_attrs.items():
+        outcome = key in schema.OUTCOME_ATTRS or key.startswith(schema.ATTR_METRIC_PREFIX)
+        if outcome and value is not None:
             storage.set_trial_user_attr(trial_id, key, None)
 
 

@@ -338,7 +338,6 @@ def optuna_rows(trials: Iterable[optuna.trial.FrozenTrial], study: str) -> list[
             schema.COL_RUN_ID: attrs.get(schema.ATTR_RUN_ID),
             schema.COL_ERROR: attrs.get(schema.ATTR_ERROR),
         }
-        for key, value in (attrs.get(schema.ATTR_METRICS) or {}).items():
-            row[key] = float(value)
+        row.update(schema.trial_metrics(attrs))
         rows.append(row)
     return rows

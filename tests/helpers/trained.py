@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from cops import schema
 from tests.helpers.specs import fit_spec, sweep_options, write_spec
 
 
@@ -72,7 +73,7 @@ def trained_trial(tmp_path_factory: pytest.TempPathFactory) -> TrainedTrial:
         run_id=attrs["run_id"],
         tracking_uri=sweep.tracking_uri,
         data_root=Path(overrides["data.root"]),
-        metrics={k: float(v) for k, v in attrs["metrics"].items()},
+        metrics=schema.trial_metrics(attrs),
     )
     assert trained.checkpoint.is_file()
     record.write_text(json.dumps(asdict(trained), default=str))

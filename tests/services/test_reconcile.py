@@ -50,7 +50,7 @@ def test_reconcile_completes_lost_ends_and_kills_orphans(topology: Topology) -> 
     done = client.get_run(lost_end)
     assert done.info.status == "FINISHED" and done.data.tags[schema.TAG_STATE] == "COMPLETE"
     assert done.data.metrics["test/all/rmse"] == pytest.approx(
-        first.user_attrs["metrics"]["test/all/rmse"]
+        schema.trial_metrics(first.user_attrs)["test/all/rmse"]
     )
     assert done.data.tags["cops.reconciled"] == "1"
     for run_id in (unrecorded, stranger):

@@ -40,7 +40,7 @@ def test_a_worker_killed_mid_fit_resumes_from_last_checkpoint(stores: Path) -> N
     retry = study.get_trials()[-1]
     assert retry.system_attrs["failed_trial"] == victim.number
     assert retry.user_attrs["resume_epoch"] >= 1
-    metrics = retry.user_attrs["metrics"]
+    metrics = schema.trial_metrics(retry.user_attrs)
     assert {"test/day/rmse", "test/night/rmse", "test/rain/rmse", "test/all/rmse"} <= set(metrics)
     # Lightning itself restarted past epoch 0: the retry's run logs no epoch-0 step.
     client = MlflowClient(tracking_uri=sweep.tracking_uri)

@@ -346,6 +346,17 @@ def test_a_cache_outside_the_root_says_where_the_command_writes(
 # ---------------------------------------------------------------------------------------------
 
 
+def test_an_unset_pretrained_dir_is_named(ms2_tree: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("COPS_PRETRAINED_DIR", raising=False)
+    value = "${COPS_PRETRAINED_DIR}/resnet34.pth"
+    cfg = _cfg(ms2_tree, overrides={"network.options.pretrained": value})
+    (line,) = _lines(preflight([cfg]))
+    assert line.startswith(
+        f"network.options.pretrained: {value} needs COPS_PRETRAINED_DIR, which is not set; "
+        "fix: put torchvision's or timm's resnet34.pth there"
+    )
+
+
 def test_a_missing_pretrained_file(ms2_tree: Path, tmp_path: Path) -> None:
     weights = tmp_path / "encoder.pth"
     cfg = _cfg(

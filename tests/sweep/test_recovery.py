@@ -82,10 +82,10 @@ def test_an_interrupted_run_resumes_only_what_is_missing(stores: Path) -> None:
         assert again.state.name == "COMPLETE"
         if had_ckpt[copy.system_attrs["failed_trial"]]:
             assert again.user_attrs["resume_epoch"] >= 1
-            assert again.user_attrs["metrics"]["resumed_from"] >= 1
+            assert schema.trial_metrics(again.user_attrs)["resumed_from"] >= 1
         else:
             assert again.user_attrs.get("resume_epoch") is None
-            assert again.user_attrs["metrics"]["resumed_from"] == 0
+            assert schema.trial_metrics(again.user_attrs)["resumed_from"] == 0
         assert again.user_attrs["error"] is None  # the stopped attempt's error is not inherited
     assert {n for n, t in finished.items() if t.state.name == "COMPLETE"} >= done_before
 
@@ -128,7 +128,7 @@ def test_a_killed_worker_is_retried_from_its_checkpoint(stores: Path) -> None:
     assert retry.state.name == "COMPLETE"
     assert retry.user_attrs["cell"] == victim.user_attrs["cell"]
     assert retry.user_attrs["resume_epoch"] >= 1
-    assert retry.user_attrs["metrics"]["resumed_from"] >= 1
+    assert schema.trial_metrics(retry.user_attrs)["resumed_from"] >= 1
     one_complete_per_cell(sweep)
     client = MlflowClient(tracking_uri=sweep.tracking_uri)
     dead = client.get_run(victim_run)

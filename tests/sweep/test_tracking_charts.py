@@ -101,6 +101,25 @@ def test_children_are_named_by_what_tells_them_apart_and_described(published: Sw
     assert "weights at the end of training" in note  # the trivial objective keeps no best.ckpt
 
 
+def test_runs_carry_their_lead_name_before_publishing(
+    tmp_path: Path, mlflow_template: Path
+) -> None:
+    shutil.copy(mlflow_template, tmp_path / "mlflow.db")
+    spec = tiny_spec(cells=3)
+    spec["cells"][1]["label"] = "L_base + L_contr (n={loss.contrastive.n})"
+    sweep = Sweep.load(
+        write_spec(tmp_path / "tiny.yaml", spec), profile="synthetic", **sweep_options(tmp_path)
+    )
+    run_sweep(sweep, workers=0)
+    run_worker(sweep, objective=trivial_objective, poll_interval=0.2)
+    _, children, _ = _runs(sweep)  # no publish_tables: the worker's own names
+    assert sorted(r.info.run_name for r in children) == [
+        "L_base s0 #0",
+        "n=30 s0 · L_base + L_contr (n=30) #1",
+        "n=40 s0 · L_base + L_contr (n=40) #2",
+    ]
+
+
 def test_run_names_read_apart_at_mlflows_column_width() -> None:
     labels = [
         "L_base",

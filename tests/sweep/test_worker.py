@@ -45,8 +45,14 @@ def test_exception_fails_the_trial_and_the_worker_goes_on(stores: Path) -> None:
     study = sweep.study()
     assert study is not None
     for t in study.get_trials():  # every attr a trial carries is a documented one
-        assert set(t.user_attrs) <= set(schema.TRIAL_ATTRS), set(t.user_attrs)
-        assert {"run_id", "metrics", "worker", "cell", "seed"} <= set(t.user_attrs)
+        prefixes = (schema.ATTR_METRIC_PREFIX, schema.ATTR_AXIS_PREFIX)
+        unknown = {k for k in t.user_attrs if not k.startswith(prefixes)}
+        assert unknown <= set(schema.TRIAL_ATTRS), unknown
+        assert {"run_id", "worker", "cell", "seed"} <= set(t.user_attrs)
+        # each final metric is one scalar attr, no JSON blob
+        if t.state == optuna.trial.TrialState.COMPLETE:
+            assert isinstance(t.user_attrs["metric:test/all/rmse"], float)
+            assert schema.ATTR_METRICS not in t.user_attrs
 
     runs = {r.info.run_id: r for r in _runs(stores, sweep.name)}
     parent = [r for r in runs.values() if r.data.tags[schema.TAG_ROLE] == "study"]
