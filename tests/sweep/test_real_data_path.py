@@ -113,8 +113,17 @@ def user_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 
 def test_without_a_data_root_the_run_is_refused_and_creates_nothing(
-    user_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    user_dir: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
+    # The user has the ImageNet file the paper size names (the preflight checks that it is
+    # there; loading one is tests/networks/test_pretrained.py's), so only the root is missing.
+    imagenet = tmp_path / "imagenet"
+    imagenet.mkdir()
+    (imagenet / "resnet18.pth").write_bytes(b"")
+    monkeypatch.setenv("COPS_PRETRAINED_DIR", str(imagenet))
     stores = tmp_path / "stores"
     for extra in ([], cli_args(stores)):  # the default stores (./cops-runs), then explicit ones
         code, out, err = cli_output(["run", SPEC, "--workers", "2", *extra], capsys)

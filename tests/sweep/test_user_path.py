@@ -146,8 +146,15 @@ def _no_stores(root: Path) -> None:
 
 
 def test_a_missing_data_root_is_refused_before_anything_is_created(
-    empty_cwd: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    empty_cwd: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
+    imagenet = tmp_path / "imagenet"  # the ImageNet file the paper size names is there
+    imagenet.mkdir()
+    (imagenet / "resnet18.pth").write_bytes(b"")
+    monkeypatch.setenv("COPS_PRETRAINED_DIR", str(imagenet))
     stores = cli_args(tmp_path)
     code, out, err = cli_output(["run", "ablation_contr", *stores], capsys)
     assert code == 2 and out == ""
