@@ -17,18 +17,19 @@ training; ``CopsModule.network`` is the exported model, with no extra inference 
 At GPU scale (``trainer.*``): ``precision: bf16-mixed`` / ``16-mixed`` runs the network under
 autocast while the losses and metrics work in float32; ``channels_last`` puts the network and
 its image inputs in NHWC; ``strategy: ddp`` with ``devices: N`` trains one run on N devices,
-each rank a forked process (so it runs inside a sweep worker, which Lightning's re-launching
-``ddp`` would start again). Only rank 0 logs and writes checkpoints and panels. Test metrics
-are exact under DDP: each rank keeps its images' metrics keyed by frame, the ranks' records are
-gathered, the duplicates that the distributed sampler pads a shard with are dropped, and only
-then is the mean over images taken, so the result is the single-process one.
+each rank a spawned process (so it runs inside a sweep worker, which Lightning's re-launching
+``ddp`` would start again; a forked rank inherits the parent's OpenMP pool and crashed with
+SIGSEGV once the parent had run torch, as a worker has after its first trial). Only rank 0
+logs and writes checkpoints and panels. Test metrics are exact under DDP: each rank keeps its
+images' metrics keyed by frame, the ranks' records are gathered, the duplicates that the
+distributed sampler pads a shard with are dropped, and only then is the mean over images
+taken, so the result is the single-process one.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
-import multiprocessing
 import os
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
@@ -452,7 +453,7 @@ def write_panel(path: Path, batch: Batch, pred: Tensor, *, max_depth: float | No
 
 _STRATEGIES = {
     "auto": "auto",
-    "ddp": "ddp_fork" if "fork" in multiprocessing.get_all_start_methods() else "ddp_spawn",
+    "ddp": "ddp_spawn",
 }
 
 
@@ -463,7 +464,7 @@ def _trainer_kwargs(cfg: TrainConfig) -> dict[str, Any]:
         "accelerator": tc.accelerator,
         "devices": tc.devices,
         "precision": tc.precision,
-        # Forked ranks: a sweep worker cannot be re-launched per rank as Lightning's "ddp" does.
+        # Spawned ranks: a sweep worker cannot be re-launched per rank as Lightning's "ddp" does.
         "strategy": _STRATEGIES[tc.strategy],
         "gradient_clip_val": tc.gradient_clip_val,
         "log_every_n_steps": tc.log_every_n_steps,

@@ -1,4 +1,4 @@
-"""One trial on two devices: Lightning's DDP on the CPU (gloo), two forked ranks.
+"""One trial on two devices: Lightning's DDP on the CPU (gloo), two spawned ranks.
 
 A run trained under DDP is tested again in one process on the same checkpoint: the test
 metrics agree to float32 rounding, because each rank's per-image metrics are gathered, the

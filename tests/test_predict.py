@@ -46,7 +46,10 @@ def _eager(network: DepthNetwork, ds: DepthDataset, index: int) -> np.ndarray:
 def _same_within_quantisation(written: Path, eager: np.ndarray) -> None:
     decoded = read_depth_png(written, shape=eager.shape)
     storable = (eager > 0) & (eager * DEPTH_SCALE <= 65535)
-    assert storable.mean() > 0.5, "a trained network predicts positive depths"
+    # The session's barely trained NLSPN ends its initial depth in LeakyReLU, as the official
+    # one does, so it predicts negative depths in places: a quarter storable is still hundreds
+    # of pixels to compare.
+    assert storable.mean() > 0.25, "a trained network predicts positive depths"
     err = np.abs(decoded - eager)[storable]
     assert err.max() <= 1.0 / DEPTH_SCALE, err.max()
     assert (decoded[~storable] == 0).all()
