@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -32,6 +33,7 @@ __all__ = [
     "MS2_SEQUENCES",
     "MS2_STEPS",
     "MS2Dataset",
+    "load_calib",
     "ms2_condition",
     "ms2_frames",
 ]
@@ -118,15 +120,21 @@ def ms2_frames(
     return refs, stems
 
 
+def load_calib(path: Path, *, wanted: str) -> Any:
+    """The pickled object of an MS2 ``calib.npy`` (a dict when well formed); ``wanted`` says
+    in the missing-file error what the caller reads from it."""
+    if not path.is_file():
+        raise DataError(f"{path}: missing ({wanted})")
+    try:
+        return np.load(path, allow_pickle=True).item()
+    except (ValueError, OSError, EOFError, AttributeError) as exc:
+        raise DataError(f"{path}: unreadable calib.npy, expected a pickled dict ({exc})") from None
+
+
 def read_calib(path: Path, modality: str) -> np.ndarray:
     """K (3, 3) of the left camera of ``modality`` from an MS2 ``calib.npy``."""
     key = _K_KEY[modality]
-    if not path.is_file():
-        raise DataError(f"{path}: missing (calibration with {key})")
-    try:
-        calib = np.load(path, allow_pickle=True).item()
-    except (ValueError, OSError, EOFError, AttributeError) as exc:
-        raise DataError(f"{path}: unreadable calib.npy, expected a pickled dict ({exc})") from None
+    calib = load_calib(path, wanted=f"calibration with {key}")
     if not isinstance(calib, dict) or key not in calib:
         raise DataError(f"{path}: missing key {key} (expected a dict with K_thrL, K_rgbL, ...)")
     K = np.asarray(calib[key], dtype=np.float64)

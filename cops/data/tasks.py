@@ -24,7 +24,7 @@ from torch.utils.data import Dataset
 
 from cops.data.base import FrameRef, stride
 from cops.data.io import read_depth_png, read_image
-from cops.data.ms2 import MS2_STEPS, ms2_frames
+from cops.data.ms2 import MS2_STEPS, load_calib, ms2_frames
 from cops.errors import ConfigError, DataError
 
 __all__ = [
@@ -74,12 +74,7 @@ class StereoCalib:
 def read_stereo_calib(path: Path, camera: str) -> StereoCalib:
     """The stereo calibration of ``camera`` from an MS2 ``calib.npy`` (translations in mm)."""
     _camera(camera)
-    if not path.is_file():
-        raise DataError(f"{path}: missing (calibration of the {camera} pair)")
-    try:
-        calib = np.load(path, allow_pickle=True).item()
-    except (ValueError, OSError, EOFError, AttributeError) as exc:
-        raise DataError(f"{path}: unreadable calib.npy, expected a pickled dict ({exc})") from None
+    calib = load_calib(path, wanted=f"calibration of the {camera} pair")
     keys = (f"K_{camera}L", f"R_{camera}R", f"T_{camera}R")
     missing = [k for k in keys if not isinstance(calib, dict) or k not in calib]
     if missing:

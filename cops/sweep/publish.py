@@ -155,21 +155,6 @@ def _ui_link(tracker: Tracker, run_id: str) -> str:
     return f"{base}/#/experiments/{tracker.experiment_id}/runs/{run_id}"
 
 
-def _trial_runs(tracker: Tracker) -> list[Any]:
-    assert tracker.experiment_id is not None
-    query = f"tags.`{schema.TAG_ROLE}` = '{schema.ROLE_TRIAL}'"
-    out: list[Any] = []
-    token: str | None = None
-    while True:
-        page = tracker.client.search_runs(
-            [tracker.experiment_id], filter_string=query, max_results=1000, page_token=token
-        )
-        out.extend(page)
-        token = page.token
-        if not token:
-            return out
-
-
 def _test_checkpoint(sweep: Sweep, tracker: Tracker, run: Any) -> str:
     cell, seed = run.data.tags.get(schema.TAG_CELL), run.data.tags.get(schema.TAG_SEED)
     local = cell is not None and seed is not None and seed.isdigit()
@@ -252,20 +237,23 @@ def annotate_study(sweep: Sweep, *, table_markdown: str | None = None) -> str | 
     client.log_text(parent, spec_text, "spec.yaml")
 
     cells = {c.cell_id: c for c in sweep.cells()}
-    runs = _trial_runs(tracker)
+    runs = tracker.trial_runs()
     labels = list(dict.fromkeys([c.label for c in cells.values()]))
     leads = run_name_leads(labels)
     links: dict[str, str] = {}
     for run in runs:
-        tags = run.data.tags
-        label = tags.get(schema.TAG_LABEL, "?")
+        run_tags = run.data.tags
+        label = run_tags.get(schema.TAG_LABEL, "?")
         name = run_name(
-            label, tags.get(schema.TAG_SEED), tags.get(schema.TAG_TRIAL), lead=leads.get(label, "")
+            label,
+            run_tags.get(schema.TAG_SEED),
+            run_tags.get(schema.TAG_TRIAL),
+            lead=leads.get(label, ""),
         )
         if run.info.run_name != name:
             client.update_run(run.info.run_id, name=name)
         note = _child_note(sweep, tracker, run, cells)
-        if tags.get(schema.MLFLOW_NOTE) != note:
+        if run_tags.get(schema.MLFLOW_NOTE) != note:
             client.set_tag(run.info.run_id, schema.MLFLOW_NOTE, note)
         links[run.info.run_id] = _ui_link(tracker, run.info.run_id)
 

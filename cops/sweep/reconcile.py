@@ -112,7 +112,7 @@ def reconcile(
         for t in retry_transient(lambda: study.get_trials(deepcopy=False), what="reconcile")
     }
     failed = completed = orphaned = 0
-    for run in tracker.running_trial_runs():
+    for run in tracker.trial_runs(running=True):
         outcome = _reconcile_run(sweep, tracker, run, trials)
         failed += outcome == "failed"
         completed += outcome == "completed"

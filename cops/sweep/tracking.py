@@ -336,14 +336,16 @@ class Tracker:
         except requests.RequestException:
             return False
 
-    def running_trial_runs(self) -> list[Run]:
-        """The study's trial runs whose MLflow status is still RUNNING (every page)."""
+    def trial_runs(self, *, running: bool = False) -> list[Run]:
+        """The study's trial runs, every page; ``running``: only those MLflow still has
+        RUNNING."""
         if self.experiment_id is None:
             return []
         out: list[Run] = []
         token: str | None = None
-        role = f"tags.`{schema.TAG_ROLE}` = '{schema.ROLE_TRIAL}'"
-        query = f"{role} and attributes.status = 'RUNNING'"
+        query = f"tags.`{schema.TAG_ROLE}` = '{schema.ROLE_TRIAL}'"
+        if running:
+            query += " and attributes.status = 'RUNNING'"
         while True:
             page = self.client.search_runs(
                 [self.experiment_id], filter_string=query, max_results=1000, page_token=token
