@@ -158,10 +158,13 @@ MLFLOW_SOURCE_NAME = "mlflow.source.name"
 MLFLOW_SOURCE_TYPE = "mlflow.source.type"
 MLFLOW_USER = "mlflow.user"
 MLFLOW_PARENT_RUN_ID = "mlflow.parentRunId"
-#: An experiment's kind: MLflow 3's UI opens a ``custom_model_development`` experiment in its
-#: "Model training" view (runs table, charts), not the GenAI one (traces).
+#: An experiment's kind: ``custom_model_development`` is a training experiment (runs, charts),
+#: not a GenAI one (traces). MLflow 3.18's UI no longer reads it for its view: the toggle at
+#: its top left ("GenAI" | "Model training") is a per-browser setting, which a link selects
+#: with the query ``MLFLOW_UI_TRAINING_VIEW``; every MLflow link cops writes carries it.
 MLFLOW_EXPERIMENT_KIND = "mlflow.experimentKind"
 EXPERIMENT_KIND_TRAINING = "custom_model_development"
+MLFLOW_UI_TRAINING_VIEW = "workflowType=machine_learning"
 #: Values of ``TAG_ROLE``.
 ROLE_STUDY = "study"
 ROLE_TRIAL = "trial"

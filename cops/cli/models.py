@@ -304,12 +304,12 @@ def _log_child(
     import time
 
     from mlflow.entities import Metric, RunStatus
-    from mlflow.tracking import MlflowClient
 
     # deferred: with MLflow, which is what this function needs the vocabulary for.
     from cops import schema
+    from cops.sweep.tracking import open_client
 
-    client = MlflowClient(tracking_uri=uri)
+    client = open_client(uri)
     experiment = client.get_run(parent).info.experiment_id
     all_tags = {
         "mlflow.parentRunId": parent,

@@ -1,5 +1,5 @@
-"""``cops-sweep validate | run | worker | status | reconcile | studies | demo``: the sweep
-commands.
+"""``cops-sweep validate | run | worker | status | reconcile | studies | demo | ui``: the
+sweep commands.
 
 Each command is a few lines over ``cops.sweep``; options fall back to environment variables
 (``COPS_STORAGE``, ``MLFLOW_TRACKING_URI``, ``COPS_RUNS_DIR``, ...). A bad spec, storage URL
@@ -615,6 +615,52 @@ def _print_status(sweep: Sweep) -> None:
         )
 
 
+def ui(
+    storage: StorageOpt = None,
+    tracking_uri: TrackingOpt = None,
+    runs_dir: RunsDirOpt = None,
+    host: Annotated[
+        str, typer.Option(help="Address both UIs listen on (neither has a login).")
+    ] = "127.0.0.1",
+    mlflow_port: Annotated[int, typer.Option(min=1, max=65535, help="mlflow ui's port.")] = 5000,
+    dashboard_port: Annotated[
+        int, typer.Option(min=1, max=65535, help="optuna-dashboard's port.")
+    ] = 8080,
+) -> None:
+    """Open the runs folder's studies in MLflow's UI and optuna-dashboard (Ctrl-C stops both).
+
+    A runs folder that was moved or copied has its artifact locations pointed at its own
+    mlartifacts/ first, so every artifact view works from where it is now.
+    """
+    # deferred: as in _sweep.
+    from cops.sweep.storage import default_runs_dir, default_storage_url
+    from cops.sweep.tracking import default_tracking_uri
+    from cops.sweep.ui import interrupt_on_sigterm, start_uis, stop, wait_ready, watch
+
+    folder = runs_dir or default_runs_dir()
+    interrupt_on_sigterm()
+    uis = start_uis(
+        storage=storage or default_storage_url(folder),
+        tracking_uri=tracking_uri or default_tracking_uri(folder),
+        log_dir=folder / "logs",
+        host=host,
+        mlflow_port=mlflow_port,
+        dashboard_port=dashboard_port,
+    )
+    try:
+        wait_ready(uis)
+        for one in uis:
+            typer.echo(f"{one.name}: {one.url}")
+        typer.echo("Ctrl-C stops them.")
+        ended = watch(uis)
+        if ended is not None:
+            fail(ended.failure(), code=1)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        stop(uis)
+
+
 def specs() -> None:
     """List the sweep specs a name resolves to: ./sweeps first, then the shipped ones."""
     # deferred: as in _sweep.
@@ -650,3 +696,4 @@ def register(app: typer.Typer) -> None:
     app.command("reconcile")(reconcile)
     app.command("studies")(studies)
     app.command("demo")(demo)
+    app.command("ui")(ui)

@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 from cops import schema
 from cops.errors import ConfigError, TrackingError
+from cops.sweep.tracking import open_client
 
 if TYPE_CHECKING:
     from mlflow.tracking import MlflowClient
@@ -73,9 +74,7 @@ def alias_for(label: str) -> str:
 
 
 def _client(tracking_uri: str) -> MlflowClient:
-    from mlflow.tracking import MlflowClient
-
-    return MlflowClient(tracking_uri=tracking_uri)
+    return open_client(tracking_uri)
 
 
 def _download(client: MlflowClient, run_id: str, cache: Path) -> Path:

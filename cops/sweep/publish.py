@@ -152,7 +152,8 @@ def log_on_parent(sweep: Sweep, files: list[Path]) -> str:
 
 def _ui_link(tracker: Tracker, run_id: str) -> str:
     base = tracker.uri.rstrip("/") if tracker.uri.startswith("http") else MLFLOW_UI_DEFAULT
-    return f"{base}/#/experiments/{tracker.experiment_id}/runs/{run_id}"
+    view = schema.MLFLOW_UI_TRAINING_VIEW
+    return f"{base}/#/experiments/{tracker.experiment_id}/runs/{run_id}?{view}"
 
 
 def _test_checkpoint(sweep: Sweep, tracker: Tracker, run: Any) -> str:

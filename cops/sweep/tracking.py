@@ -15,10 +15,13 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import logging
 import os
+import sqlite3
 import subprocess
 import time
 from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -33,14 +36,19 @@ if TYPE_CHECKING:
 
 __all__ = [
     "RUN_STATUS",
+    "Relocation",
     "Tracker",
     "default_tracking_uri",
     "git_sha",
+    "open_client",
+    "relocate_artifacts",
     "source_tags",
 ]
 
 #: MLflow run status for each final Optuna state (PRUNED is a normal end, not a failure).
 RUN_STATUS = {"COMPLETE": "FINISHED", "PRUNED": "FINISHED", "FAIL": "FAILED"}
+
+log = logging.getLogger(__name__)
 
 _PARAM_BATCH = 100  # MLflow's LogBatch limit for params
 _METRIC_BATCH = 1000
@@ -150,6 +158,111 @@ def _fast_sqlite(path: Path) -> None:
     event.listen(Engine, "connect", on_connect)
 
 
+@dataclass(frozen=True)
+class Relocation:
+    """What ``relocate_artifacts`` rewrote: each experiment's old and new location."""
+
+    store: Path
+    moved: tuple[tuple[str, str, str], ...]  # (experiment, old location, new location)
+    rows: int  # rows rewritten over every table
+
+    def __str__(self) -> str:
+        names = ", ".join(name for name, _, _ in self.moved)
+        old = self.moved[0][1].rsplit("/", 1)[0]
+        new = self.moved[0][2].rsplit("/", 1)[0]
+        return (
+            f"{self.store} was moved or copied: the artifacts of {len(self.moved)} "
+            f"experiment(s) ({names}) now point at {new} (were {old}; {self.rows} rows)"
+        )
+
+
+#: Every column of MLflow's SQL schema that holds an artifact location, by table.
+_LOCATION_COLUMNS = (
+    ("experiments", "artifact_location"),
+    ("runs", "artifact_uri"),
+    ("logged_models", "artifact_location"),
+    ("model_versions", "source"),
+    ("model_versions", "storage_location"),
+)
+_RELOCATED: set[str] = set()
+
+
+def relocate_artifacts(uri: str) -> Relocation | None:
+    """Point a moved or copied SQLite store's experiments at the artifacts beside it.
+
+    MLflow stores artifact locations as absolute ``file://`` URIs (it absolutises a relative
+    one when the experiment is created), so a ``cops-runs/`` folder that was moved or copied
+    would still show, serve and extend the artifacts of the old place. The layout is ``cops``'s
+    own (``<store's folder>/mlartifacts/<experiment>``), so when an experiment of a study
+    (tagged ``cops.study``) points elsewhere and its folder exists beside the store, every
+    location under it (the experiment's, its runs', logged models' and registered versions')
+    is rewritten to that folder, in one transaction under the store's lock. A store copied
+    without its ``mlartifacts/`` keeps pointing at the original. Checked once per process and
+    file; idempotent, so any number of processes may run it.
+    """
+    path = sqlite_path(uri)
+    if path is None or not path.is_file():
+        return None
+    key = os.path.realpath(path)
+    if key in _RELOCATED:
+        return None
+    root = Path(key).parent / "mlartifacts"
+    with _sqlite_lock(uri), contextlib.closing(sqlite3.connect(key, timeout=60)) as db:
+        tables = {row[0] for row in db.execute("SELECT name FROM sqlite_master")}
+        if not {"experiments", "experiment_tags"} <= tables:
+            _RELOCATED.add(key)
+            return None  # a fresh store: MLflow has not created its tables yet
+        studies = db.execute(
+            "SELECT e.name, e.artifact_location FROM experiments e JOIN experiment_tags t "
+            "ON t.experiment_id = e.experiment_id AND t.key = ?",
+            (schema.TAG_STUDY,),
+        ).fetchall()
+        moved = tuple(
+            (name, old, (root / name).as_uri())
+            for name, old in studies
+            if old and old != (root / name).as_uri() and (root / name).is_dir()
+        )
+        rows = 0
+        with db:  # one transaction: all of it or none
+            for _, old, new in moved:
+                for table, column in _LOCATION_COLUMNS:
+                    if table not in tables:
+                        continue
+                    cursor = db.execute(
+                        f"UPDATE {table} SET {column} = ? || substr({column}, ?) "
+                        f"WHERE {column} = ? OR substr({column}, 1, ?) = ?",
+                        (new, len(old) + 1, old, len(old) + 1, old + "/"),
+                    )
+                    rows += cursor.rowcount
+    _RELOCATED.add(key)
+    if not moved:
+        return None
+    _forget_artifact_repos()
+    relocation = Relocation(Path(key), moved, rows)
+    log.info("%s", relocation)
+    return relocation
+
+
+def _forget_artifact_repos() -> None:
+    """Drop MLflow's process-wide cache of artifact repositories, keyed by run id alone: a
+    run this process touched before the rewrite would still be written at its old place."""
+    try:
+        from mlflow.tracking._tracking_service import utils
+    except ImportError:  # a version without the cache
+        return
+    cache = getattr(utils, "_artifact_repos_cache", None)
+    if cache is not None:
+        cache.clear()
+
+
+def open_client(uri: str) -> MlflowClient:
+    """An ``MlflowClient`` on ``uri``, after ``relocate_artifacts`` for a SQLite store."""
+    from mlflow.tracking import MlflowClient
+
+    relocate_artifacts(uri)
+    return MlflowClient(tracking_uri=uri)
+
+
 @contextlib.contextmanager
 def _sqlite_lock(uri: str) -> Iterator[None]:
     path = sqlite_path(uri)
@@ -235,6 +348,7 @@ class Tracker:
             path = sqlite_path(self.uri)
             if path is not None:
                 _fast_sqlite(path)
+                relocate_artifacts(self.uri)
             # The first client of a fresh SQLite store runs its migrations: two processes
             # doing that at once collide ("duplicate column"), hence the lock.
             with _sqlite_lock(self.uri):

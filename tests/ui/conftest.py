@@ -3,7 +3,9 @@ ports, and Debian's Chromium driven headless through Playwright's Python package
 
 The stores are a copy of the session's trained trial (``tests.helpers.trained``: real
 per-epoch metrics, a checkpoint, panels) plus a 3-cell grid run with the ``trivial`` objective
-and published (a table, plots, a best trial, params for the dashboard to plot). No browser is
+and published (a table, plots, a best trial, params for the dashboard to plot), then moved
+to another folder and opened with ``cops-sweep ui``, as a user who moved ``cops-runs/`` would
+(the grid's artifacts move with it; the trained trial's stay where it was). No browser is
 downloaded: Playwright launches ``/usr/bin/chromium`` (``apt-get install chromium``); without
 it, or without Playwright, the tests skip, and fail under ``COPS_REQUIRE_SERVICES=1`` (CI).
 Screenshots land in ``$COPS_UI_SCREENSHOTS`` (default: ``ui-screenshots/`` in pytest's
@@ -35,49 +37,48 @@ TABLE = {"caption": "tiny", "metrics": ["rmse", "mae"], "baseline": {"loss.contr
 def ui(
     trial: TrainedTrial, browser: Any, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[tuple[Stores, Servers]]:
-    """The stores, with ``mlflow ui`` and ``optuna-dashboard`` over them on free loopback
-    ports. MLflow's server takes ~15 s to start: it starts first, the grid runs meanwhile.
-    (``browser`` first: without Chromium nothing is built.)"""
+    """The stores, moved to another folder after the sweep, with ``cops-sweep ui`` serving
+    ``mlflow ui`` and ``optuna-dashboard`` over them on free loopback ports. (``browser``
+    first: without Chromium nothing is built.)"""
     from cops.sweep import Sweep, run_sweep, run_worker, trivial_objective
     from cops.sweep.publish import annotate_study, publish_tables
 
-    root = tmp_path_factory.mktemp("ui")
+    staging = tmp_path_factory.mktemp("ui-before-move")
     for name in ("mlflow.db", "optuna.db"):  # migrated stores: a fresh MLflow one takes ~20 s
-        copy_sqlite(trial.root / name, root / name)
+        copy_sqlite(trial.root / name, staging / name)
+    fitted = Sweep.load(trial.root / "fit.yaml", **sweep_options(staging))  # its own spec
+    annotate_study(fitted)  # its run name and description, as publishing writes them
+    grid = Sweep.load(
+        write_spec(staging / "tiny.yaml", tiny_spec(cells=3, table=TABLE)),
+        profile="synthetic",
+        **sweep_options(staging),
+    )
+    run_sweep(grid, workers=0)
+    run_worker(grid, objective=trivial_objective, poll_interval=0.2)
+    publish_tables(grid)
+    # The runs folder is moved before the UIs open it: its artifact views must follow it.
+    root = tmp_path_factory.getbasetemp() / "ui-moved" / "cops-runs"
+    root.parent.mkdir()
+    os.rename(staging, root)
     options = sweep_options(root)
     m_port, d_port = free_port(), free_port()
     servers = Servers(f"http://127.0.0.1:{m_port}", f"http://127.0.0.1:{d_port}")
-    mlflow_args = [str(BIN / "mlflow"), "ui", "--backend-store-uri", options["tracking_uri"]]
-    mlflow_args += ["--host", "127.0.0.1", "--port", str(m_port), "--workers", "1"]
-    dash_args = [str(BIN / "optuna-dashboard"), options["storage"]]
-    dash_args += ["--host", "127.0.0.1", "--port", str(d_port)]
-    procs = [
-        start(mlflow_args, root / "mlflow-ui.log"),
-        start(dash_args, root / "dashboard.log"),
-    ]
+    args = [str(BIN / "cops-sweep"), "ui", "--runs-dir", str(root)]
+    args += ["--storage", options["storage"], "--tracking-uri", options["tracking_uri"]]
+    args += ["--mlflow-port", str(m_port), "--dashboard-port", str(d_port)]
+    proc = start(args, root / "cops-sweep-ui.log")
     try:
-        fitted = Sweep.load(trial.root / "fit.yaml", **options)  # the spec it was trained with
-        annotate_study(fitted)  # its run name and description, as publishing writes them
-        grid = Sweep.load(
-            write_spec(root / "tiny.yaml", tiny_spec(cells=3, table=TABLE)),
-            profile="synthetic",
-            **options,
-        )
-        run_sweep(grid, workers=0)
-        run_worker(grid, objective=trivial_objective, poll_interval=0.2)
-        publish_tables(grid)
-        wait_healthy(procs[0], f"{servers.mlflow}/health", root / "mlflow-ui.log")
-        wait_healthy(procs[1], f"{servers.dashboard}/api/meta", root / "dashboard.log")
+        wait_healthy(proc, f"{servers.mlflow}/health", root / "cops-sweep-ui.log")
+        wait_healthy(proc, f"{servers.dashboard}/api/meta", root / "cops-sweep-ui.log")
         stores = Stores(root, options["tracking_uri"], options["storage"], grid.name, trial)
         yield stores, servers
     finally:
-        for proc in procs:
-            proc.terminate()
-        for proc in procs:
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        proc.terminate()  # cops-sweep ui stops both servers on SIGTERM
+        try:
+            proc.wait(timeout=40)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        assert proc.returncode == 0, (root / "cops-sweep-ui.log").read_text()
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,201 @@
+"""The two UIs over a sweep's stores on this host: ``mlflow ui`` and ``optuna-dashboard``.
+
+``cops-sweep ui`` starts both as child processes on one host address (loopback by default:
+neither has a login), waits until each answers, and stops both when it is stopped or when
+either exits. Before MLflow's starts, a SQLite tracking store that was moved or copied has its
+artifact locations pointed at the ``mlartifacts/`` beside it (``relocate_artifacts``), so the
+artifact views work wherever ``cops-runs/`` now is. A tracking server (``http(s)://``) is
+already a UI: it is named, not started. Each server's output goes to a log file in the runs
+folder, whose last lines are quoted if it fails.
+"""
+
+from __future__ import annotations
+
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+from cops import schema
+from cops._util import mask_url, sqlite_path
+from cops.errors import ConfigError, TrackingError
+from cops.sweep.storage import check_storage_url
+from cops.sweep.tracking import check_tracking_uri, relocate_artifacts
+
+__all__ = ["UI", "interrupt_on_sigterm", "start_uis", "stop", "wait_ready", "watch"]
+
+_LOG_TAIL = 5  # lines of a failed server's log quoted in the error
+
+
+@dataclass
+class UI:
+    """One UI: where it answers, and its process when this host runs it."""
+
+    name: str
+    url: str
+    health: str = ""
+    proc: subprocess.Popen[bytes] | None = None
+    log: Path | None = None
+    output: IO[bytes] | None = field(default=None, repr=False)  # the log, open for the process
+
+    def failure(self) -> str:
+        """One line: how the process ended and the last lines of its log."""
+        code = self.proc.returncode if self.proc is not None else None
+        tail = ""
+        if self.log is not None and self.log.is_file():
+            lines = [ln for ln in self.log.read_text(errors="replace").splitlines() if ln.strip()]
+            tail = " | ".join(lines[-_LOG_TAIL:])
+        return f"{self.name} exited with {code} (log {self.log}): {tail or 'no output'}"
+
+
+def _executable(name: str) -> str:
+    """A console script of this environment (beside the interpreter), else one on PATH."""
+    here = Path(sys.executable).parent / name
+    if here.is_file():
+        return str(here)
+    found = shutil.which(name)
+    if found is None:
+        raise ConfigError(f"{name} is not installed in this environment (pip install {name})")
+    return found
+
+
+def _sqlite_file(url: str, what: str, flag: str) -> None:
+    path = sqlite_path(url)
+    if path is not None and not path.is_file():
+        raise ConfigError(
+            f"{path} does not exist: no sweep has written its {what} there; "
+            f"pass the runs folder a sweep used (--runs-dir) or {flag}",
+            field=flag.removeprefix("--"),
+        )
+
+
+def start_uis(
+    *,
+    storage: str,
+    tracking_uri: str,
+    log_dir: Path,
+    host: str = "127.0.0.1",
+    mlflow_port: int = 5000,
+    dashboard_port: int = 8080,
+) -> list[UI]:
+    """Start ``mlflow ui`` (for a database tracking store) and ``optuna-dashboard``.
+
+    Raises ``ConfigError``/``TrackingError`` for a store that does not exist or a URL neither
+    UI reads, before anything starts.
+    """
+    check_storage_url(storage)
+    check_tracking_uri(tracking_uri)
+    _sqlite_file(storage, "Optuna study", "--storage")
+    served = not tracking_uri.startswith(("http:", "https:", "databricks"))
+    if served:
+        _sqlite_file(tracking_uri, "MLflow runs", "--tracking-uri")
+    relocate_artifacts(tracking_uri)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    uis: list[UI] = []
+    if served:
+        store = sqlite_path(tracking_uri)
+        artifacts = (store.resolve().parent if store else log_dir.resolve()) / "mlartifacts"
+        url = f"http://{host}:{mlflow_port}"
+        args = [_executable("mlflow"), "ui", "--backend-store-uri", tracking_uri]
+        # Whatever the UI itself creates (an experiment made by hand) lands beside the store,
+        # not in ./mlartifacts of the folder the command ran from.
+        args += ["--artifacts-destination", artifacts.as_uri()]
+        args += ["--host", host, "--port", str(mlflow_port), "--workers", "1"]
+        health = f"{url}/health"
+        uis.append(_start("mlflow ui", _landing(url), health, args, log_dir / "mlflow-ui.log"))
+    else:
+        uis.append(UI("MLflow (tracking server)", _landing(mask_url(tracking_uri).rstrip("/"))))
+    url = f"http://{host}:{dashboard_port}"
+    args = [_executable("optuna-dashboard"), storage, "--host", host]
+    args += ["--port", str(dashboard_port)]
+    try:
+        uis.append(_start("optuna-dashboard", url, f"{url}/api/meta", args, log_dir / "dash.log"))
+    except BaseException:
+        stop(uis)
+        raise
+    return uis
+
+
+def _landing(base: str) -> str:
+    """MLflow's experiment list in its "Model training" view (a per-browser toggle that only a
+    link's query selects; its default is the GenAI view)."""
+    return f"{base}/#/experiments?{schema.MLFLOW_UI_TRAINING_VIEW}"
+
+
+def _start(name: str, url: str, health: str, args: list[str], log: Path) -> UI:
+    handle = log.open("wb")
+    proc = subprocess.Popen(args, stdout=handle, stderr=subprocess.STDOUT)
+    return UI(name, url, health, proc, log, handle)
+
+
+def wait_ready(uis: Sequence[UI], *, timeout: float = 120.0) -> None:
+    """Wait until every started UI answers; ``TrackingError`` with its log if one exits."""
+    deadline = time.monotonic() + timeout
+    pending = [ui for ui in uis if ui.proc is not None]
+    while pending:
+        for ui in list(pending):
+            assert ui.proc is not None
+            if ui.proc.poll() is not None:
+                raise TrackingError(ui.failure())
+            if _answers(ui.health):
+                pending.remove(ui)
+        if pending and time.monotonic() > deadline:
+            names = ", ".join(ui.name for ui in pending)
+            raise TrackingError(f"{names} did not answer in {timeout:.0f} s (see {pending[0].log})")
+        if pending:
+            time.sleep(0.5)
+
+
+def _answers(url: str) -> bool:
+    try:
+        with urllib.request.urlopen(url, timeout=2) as reply:
+            return int(reply.status) < 500
+    except urllib.error.HTTPError as exc:
+        return exc.code < 500
+    except (OSError, ValueError):
+        return False
+
+
+def _interrupt(_signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def interrupt_on_sigterm() -> None:
+    """Make SIGTERM raise ``KeyboardInterrupt`` as Ctrl-C does, so that a caller's
+    ``finally: stop(uis)`` runs and no server is left behind when the command is killed."""
+    signal.signal(signal.SIGTERM, _interrupt)
+
+
+def watch(uis: Sequence[UI]) -> UI | None:
+    """Block until a started UI exits (returned) or this process is interrupted."""
+    started = [ui for ui in uis if ui.proc is not None]
+    while True:
+        for ui in started:
+            assert ui.proc is not None
+            if ui.proc.poll() is not None:
+                return ui
+        time.sleep(1.0)
+
+
+def stop(uis: Sequence[UI], *, timeout: float = 20.0) -> None:
+    """Terminate the started UIs (then kill what is still there after ``timeout``)."""
+    for ui in uis:
+        if ui.proc is not None and ui.proc.poll() is None:
+            ui.proc.terminate()
+    for ui in uis:
+        if ui.proc is None:
+            continue
+        try:
+            ui.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            ui.proc.kill()
+            ui.proc.wait()
+        if ui.output is not None:
+            ui.output.close()
