@@ -206,12 +206,31 @@ def relocate_artifacts(uri: str) -> Relocation | None:
     key = os.path.realpath(path)
     if key in _RELOCATED:
         return None
-    root = Path(key).parent / "mlartifacts"
-    with _sqlite_lock(uri), contextlib.closing(sqlite3.connect(key, timeout=60)) as db:
+    with open(key, "rb") as head:  # refused before any lock file is made beside it
+        magic = head.read(16)
+    try:
+        if magic and magic != b"SQLite format 3\x00":
+            raise sqlite3.DatabaseError("file is not a database")
+        moved, rows = _relocate(uri, Path(key))
+    except sqlite3.DatabaseError as exc:
+        raise TrackingError(
+            f"{path}: not a readable MLflow SQLite store ({exc})", field="tracking-uri"
+        ) from None
+    _RELOCATED.add(key)
+    if not moved:
+        return None
+    _forget_artifact_repos()
+    relocation = Relocation(Path(key), moved, rows)
+    log.info("%s", relocation)
+    return relocation
+
+
+def _relocate(uri: str, path: Path) -> tuple[tuple[tuple[str, str, str], ...], int]:
+    root = path.parent / "mlartifacts"
+    with _sqlite_lock(uri), contextlib.closing(sqlite3.connect(path, timeout=60)) as db:
         tables = {row[0] for row in db.execute("SELECT name FROM sqlite_master")}
         if not {"experiments", "experiment_tags"} <= tables:
-            _RELOCATED.add(key)
-            return None  # a fresh store: MLflow has not created its tables yet
+            return (), 0  # a fresh store: MLflow has not created its tables yet
         studies = db.execute(
             "SELECT e.name, e.artifact_location FROM experiments e JOIN experiment_tags t "
             "ON t.experiment_id = e.experiment_id AND t.key = ?",
@@ -234,13 +253,7 @@ def relocate_artifacts(uri: str) -> Relocation | None:
                         (new, len(old) + 1, old, len(old) + 1, old + "/"),
                     )
                     rows += cursor.rowcount
-    _RELOCATED.add(key)
-    if not moved:
-        return None
-    _forget_artifact_repos()
-    relocation = Relocation(Path(key), moved, rows)
-    log.info("%s", relocation)
-    return relocation
+    return moved, rows
 
 
 def _forget_artifact_repos() -> None:

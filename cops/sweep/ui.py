@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -76,6 +77,17 @@ def _sqlite_file(url: str, what: str, flag: str) -> None:
         )
 
 
+def _check_port(host: str, port: int, flag: str) -> None:
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as probe:
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            raise ConfigError(
+                f"cannot listen on {host}:{port} ({exc.strerror}); pass another {flag}",
+                field=flag.removeprefix("--"),
+            ) from None
+
+
 def start_uis(
     *,
     storage: str,
@@ -96,6 +108,9 @@ def start_uis(
     served = not tracking_uri.startswith(("http:", "https:", "databricks"))
     if served:
         _sqlite_file(tracking_uri, "MLflow runs", "--tracking-uri")
+    if served:
+        _check_port(host, mlflow_port, "--mlflow-port")
+    _check_port(host, dashboard_port, "--dashboard-port")
     relocate_artifacts(tracking_uri)
     log_dir.mkdir(parents=True, exist_ok=True)
     uis: list[UI] = []
