@@ -309,6 +309,14 @@ def _delete(tracker: Tracker, run_id: str, path: str) -> None:
         log.debug("deleting %s of run %s: %s", path, run_id, exc)
 
 
+def remove_local_resume(ckpt_dir: Path) -> None:
+    """Delete a finished trial's local resume state (``last.ckpt``, its sidecar, a corrupt one
+    set aside): only ``best.ckpt``, the cache of its run's copy, stays in the folder."""
+    for name in (LAST, _SIDECAR, LAST + ".corrupt"):
+        with contextlib.suppress(OSError):
+            (ckpt_dir / name).unlink(missing_ok=True)
+
+
 def remove_uploads(tracker: Tracker, run_id: str) -> None:
     """Delete a finished trial's resume checkpoints (its ``best.ckpt`` is the result)."""
     _delete(tracker, run_id, ARTIFACT_DIR)

@@ -47,7 +47,12 @@ from cops.config import flatten
 from cops.errors import StorageError
 from cops.sweep._faults import fault_point
 from cops.sweep.cells import run_name, run_name_leads, trial_hash
-from cops.sweep.checkpoints import CheckpointSync, prepare_resume, remove_uploads
+from cops.sweep.checkpoints import (
+    CheckpointSync,
+    prepare_resume,
+    remove_local_resume,
+    remove_uploads,
+)
 from cops.sweep.devices import HostSlot, apply_threads, choose_threads, device_label, usable_cpus
 from cops.sweep.objectives import Objective, TrialContext, fit_objective
 from cops.sweep.storage import (
@@ -456,6 +461,9 @@ def _run_trial(
         _requeue(study, trial_id)
     elif recorded and lost_connection:
         _requeue(study, trial_id, max_retry=sweep.max_retry)
+    finished = recorded and not cancelled and state in (TrialState.COMPLETE, TrialState.PRUNED)
+    if finished and setup is not None:  # never retried now: its resume state is dead weight
+        remove_local_resume(sweep.ckpt_dir(setup.cell_id, setup.seed))
     if run_id is not None and setup is not None:
         try:
             tracker.finish_trial(

@@ -119,6 +119,10 @@ def test_pruned_trials_are_pruned_not_failed(stores: Path) -> None:
     for t in pruned:
         assert t.intermediate_values  # judged on the epochs it reported
         assert t.user_attrs["pruned"].startswith("pruned after epoch")
+    # A finished trial (COMPLETE or PRUNED) is never resumed: its local last.ckpt is gone.
+    for t in study.trials:
+        folder = sweep.ckpt_dir(t.user_attrs["cell"], t.user_attrs["seed"])
+        assert folder.is_dir() and not (folder / "last.ckpt").exists(), t.number
     runs = {r.info.run_id: r for r in _runs(stores, sweep.name)}
     for t in pruned:
         run = runs[t.user_attrs["run_id"]]
