@@ -51,9 +51,12 @@ def test_evaluate_reproduces_the_metrics_training_logged(
     assert [r.frame for r in result.rows] == _test_images(trial)
     assert result.conditions == ("day", "night", "rain") and not result.cross_dataset
     # Another batch size changes only the float32 rounding of the convolutions and the
-    # per-batch sums. The inverse metrics of this barely trained model reach 1e5 1/km (its
-    # predictions come within millimetres of zero), where that rounding measures 2.4e-5
-    # relative, so they get 1e-4; every other metric keeps 1e-5.
+    # per-batch sums: every metric over the same pixels keeps 1e-5, which also proves the
+    # same images and pixels were scored. The inverse metrics of this barely trained model
+    # reach 1e5 1/km (its predictions come within millimetres of zero), where 1/d turns that
+    # rounding of d into relative differences measured from 2.4e-5 to 1.7e-4 over trainings
+    # (training is not bit-reproducible on CPU); they get 1e-3. (At one batch size they are
+    # checked at 1e-5 above.)
     dense = evaluate(network, cfg, gt="dense", batch_size=1)
     assert set(dense.metrics) == set(trial.dense_metrics)
     inverse = {k for k in dense.metrics if k.rsplit("/", 1)[-1] in ("irmse", "imae")}
@@ -61,7 +64,7 @@ def test_evaluate_reproduces_the_metrics_training_logged(
         {k: v for k, v in trial.dense_metrics.items() if k not in inverse}
     )
     assert {k: dense.metrics[k] for k in inverse} == pytest.approx(
-        {k: trial.dense_metrics[k] for k in inverse}, rel=1e-4
+        {k: trial.dense_metrics[k] for k in inverse}, rel=1e-3
     )
     # The pooled Average is the mean over images of the per-image rows.
     rmse = [r.rmse for r in dense.rows if r.valid_pixels > 0]
