@@ -29,8 +29,10 @@ taken, so the result is the single-process one.
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import os
+import warnings
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -554,22 +556,25 @@ def fit(
         if (ckpt_path / "last.ckpt").exists():
             resume = str(ckpt_path / "last.ckpt")
 
-    trainer = pl.Trainer(
-        **_trainer_kwargs(cfg),
-        logger=logger if logger is not None else False,
-        callbacks=all_callbacks,
-        enable_checkpointing=checkpoint is not None,
-        enable_progress_bar=progress,
-        default_root_dir=str(ckpt_path) if ckpt_path is not None else None,
-    )
-    with _process_tracking_uri_kept():
-        trainer.fit(module, datamodule=dm, ckpt_path=resume, weights_only=True)
-        results: dict[str, float] = {
-            k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")
-        }
-        best = checkpoint.best_model_path if checkpoint is not None else ""
-        test_ckpt = best if best and Path(best).exists() else None
-        trainer.test(module, datamodule=dm, ckpt_path=test_ckpt, weights_only=True, verbose=False)
+    with _lightning_notices_kept_out():
+        trainer = pl.Trainer(
+            **_trainer_kwargs(cfg),
+            logger=logger if logger is not None else False,
+            callbacks=all_callbacks,
+            enable_checkpointing=checkpoint is not None,
+            enable_progress_bar=progress,
+            default_root_dir=str(ckpt_path) if ckpt_path is not None else None,
+        )
+        with _process_tracking_uri_kept():
+            trainer.fit(module, datamodule=dm, ckpt_path=resume, weights_only=True)
+            results: dict[str, float] = {
+                k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")
+            }
+            best = checkpoint.best_model_path if checkpoint is not None else ""
+            test_ckpt = best if best and Path(best).exists() else None
+            trainer.test(
+                module, datamodule=dm, ckpt_path=test_ckpt, weights_only=True, verbose=False
+            )
     # Under DDP the ranks ran in child processes: their (rank 0) metrics came back logged.
     results.update(module.test_results or _logged(trainer, "test/"))
     for key, value in results.items():
@@ -599,6 +604,31 @@ def record_network(logger: Logger | None, network: DepthNetwork, cfg: TrainConfi
 
 def _logged(trainer: pl.Trainer, prefix: str) -> dict[str, float]:
     return {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith(prefix)}
+
+
+class _DropAdvert(logging.Filter):
+    """Lightning's "Tip: ... try installing litlogger" line, printed by every Trainer."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "litlogger" not in record.getMessage()
+
+
+_ADVERT = _DropAdvert()
+
+
+@contextlib.contextmanager
+def _lightning_notices_kept_out() -> Iterator[None]:
+    """Two Lightning notices that every sweep trial would print and that say nothing here:
+    an advert, and "Checkpoint directory ... exists and is not empty", which holds by design
+    (``config.yaml`` is written there first; a retry resumes from its ``last.ckpt``)."""
+    rank_zero = logging.getLogger("lightning.pytorch.utilities.rank_zero")
+    rank_zero.addFilter(_ADVERT)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=r"Checkpoint directory .* exists and is not")
+            yield
+    finally:
+        rank_zero.removeFilter(_ADVERT)
 
 
 @contextlib.contextmanager

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 
@@ -97,7 +98,10 @@ def test_non_finite_loss_names_the_term_and_step() -> None:
         module.training_step(batch, 0)
 
 
-def test_fit_smoke_resume_and_metric_keys(tmp_path: Path) -> None:
+def test_fit_smoke_resume_and_metric_keys(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, recwarn: pytest.WarningsRecorder
+) -> None:
+    caplog.set_level(logging.INFO, logger="lightning.pytorch")
     cfg = _tiny_cfg(tmp_path, "trainer.max_epochs=1")
     ckpt = tmp_path / "ckpt"
     metrics = fit(cfg, ckpt_dir=ckpt)  # type: ignore[arg-type]
@@ -134,6 +138,10 @@ def test_fit_smoke_resume_and_metric_keys(tmp_path: Path) -> None:
     assert "test/all/rmse" in logged and "val/rmse" in logged
     state = torch.load(ckpt / "last.ckpt", weights_only=True)
     assert state["epoch"] == 1
+    # Lightning's notices that hold by design (the folder is reused) or advertise stay out.
+    assert any("rank_zero" in r.name for r in caplog.records)  # its INFO lines are captured
+    assert not [r for r in caplog.records if "litlogger" in r.getMessage()]
+    assert not [w for w in recwarn if "exists and is not empty" in str(w.message)]
 
 
 def test_missing_pseudo_depth_is_a_clear_error(tmp_path: Path) -> None:

@@ -221,13 +221,34 @@ def register_best(sweep: Sweep) -> list[Registered]:
     name = registry_name(sweep.name)
     _ensure_registered_model(client, name, sweep)
     out = []
-    for label, row in best.items():
-        aliases = [alias_for(label)] + (["best"] if row is overall else [])
-        version, new = _version_for(client, name, sweep, row)
-        for alias in aliases:
-            client.set_registered_model_alias(name, alias, version)
-        out.append(Registered(label, str(row[schema.COL_RUN_ID]), version, tuple(aliases), new))
+    once = _OnceFilter()  # mlflow.pytorch warns about pickling at every version: say it once
+    logging.getLogger("mlflow.pytorch").addFilter(once)
+    try:
+        for label, row in best.items():
+            aliases = [alias_for(label)] + (["best"] if row is overall else [])
+            version, new = _version_for(client, name, sweep, row)
+            for alias in aliases:
+                client.set_registered_model_alias(name, alias, version)
+            run_id = str(row[schema.COL_RUN_ID])
+            out.append(Registered(label, run_id, version, tuple(aliases), new))
+    finally:
+        logging.getLogger("mlflow.pytorch").removeFilter(once)
     return out
+
+
+class _OnceFilter(logging.Filter):
+    """Lets each distinct message through once."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: set[str] = set()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        if message in self.seen:
+            return False
+        self.seen.add(message)
+        return True
 
 
 def _ensure_registered_model(client: MlflowClient, name: str, sweep: Sweep) -> None:

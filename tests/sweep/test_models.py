@@ -48,6 +48,7 @@ def finished(tmp_path_factory: pytest.TempPathFactory) -> tuple[Sweep, str, Path
         timeout=600,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
+    (root / "run.stderr").write_text(proc.stderr)
     return Sweep.load(path, **sweep_options(root)), proc.stdout, root
 
 
@@ -70,6 +71,9 @@ def test_a_finished_sweep_registers_the_best_trial_of_each_row(
         version = client.get_model_version_by_alias(name, alias_for(label))
         assert version.run_id == results.loc[results["label"] == label, "run_id"].item()
     assert sweep.best_model() == f"models:/{name}@best"
+    # mlflow.pytorch's pickling warning comes at every version it saves: printed once.
+    err = (finished[2] / "run.stderr").read_text()
+    assert err.count("Saving pytorch model by Pickle") == 1, err[-2000:]
 
 
 def test_running_a_finished_sweep_again_registers_nothing_twice(
