@@ -614,6 +614,7 @@ class _DropAdvert(logging.Filter):
 
 
 _ADVERT = _DropAdvert()
+_LIGHTNING_PACKAGES = ("lightning.pytorch", "pytorch_lightning")
 
 
 @contextlib.contextmanager
@@ -621,14 +622,18 @@ def _lightning_notices_kept_out() -> Iterator[None]:
     """Two Lightning notices that every sweep trial would print and that say nothing here:
     an advert, and "Checkpoint directory ... exists and is not empty", which holds by design
     (``config.yaml`` is written there first; a retry resumes from its ``last.ckpt``)."""
-    rank_zero = logging.getLogger("lightning.pytorch.utilities.rank_zero")
-    rank_zero.addFilter(_ADVERT)
+    # Lightning logs through one logger named after whichever of its two packages
+    # (``lightning.pytorch``, ``pytorch_lightning``) was imported last: filter both.
+    loggers = [logging.getLogger(f"{p}.utilities.rank_zero") for p in _LIGHTNING_PACKAGES]
+    for logger in loggers:
+        logger.addFilter(_ADVERT)
     try:
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=r"Checkpoint directory .* exists and is not")
             yield
     finally:
-        rank_zero.removeFilter(_ADVERT)
+        for logger in loggers:
+            logger.removeFilter(_ADVERT)
 
 
 @contextlib.contextmanager

@@ -102,6 +102,9 @@ def test_fit_smoke_resume_and_metric_keys(
     tmp_path: Path, caplog: pytest.LogCaptureFixture, recwarn: pytest.WarningsRecorder
 ) -> None:
     caplog.set_level(logging.INFO, logger="lightning.pytorch")
+    caplog.set_level(logging.INFO, logger="pytorch_lightning")  # its logger's name, once imported
+    import pytorch_lightning  # noqa: F401  (as in the full suite: the logger renamed after it)
+
     cfg = _tiny_cfg(tmp_path, "trainer.max_epochs=1")
     ckpt = tmp_path / "ckpt"
     metrics = fit(cfg, ckpt_dir=ckpt)  # type: ignore[arg-type]

@@ -108,28 +108,29 @@ def start_uis(
     served = not tracking_uri.startswith(("http:", "https:", "databricks"))
     if served:
         _sqlite_file(tracking_uri, "MLflow runs", "--tracking-uri")
-    if served:
         _check_port(host, mlflow_port, "--mlflow-port")
     _check_port(host, dashboard_port, "--dashboard-port")
+    mlflow = _executable("mlflow") if served else ""
+    dashboard = _executable("optuna-dashboard")
     relocate_artifacts(tracking_uri)
     log_dir.mkdir(parents=True, exist_ok=True)
     uis: list[UI] = []
     if served:
-        store = sqlite_path(tracking_uri)
-        artifacts = (store.resolve().parent if store else log_dir.resolve()) / "mlartifacts"
         url = f"http://{host}:{mlflow_port}"
-        args = [_executable("mlflow"), "ui", "--backend-store-uri", tracking_uri]
-        # Whatever the UI itself creates (an experiment made by hand) lands beside the store,
-        # not in ./mlartifacts of the folder the command ran from.
-        args += ["--artifacts-destination", artifacts.as_uri()]
+        args = [mlflow, "ui", "--backend-store-uri", tracking_uri]
+        store = sqlite_path(tracking_uri)
+        if store is not None:
+            # Whatever the UI itself creates (an experiment made by hand) lands beside the
+            # store, not in ./mlartifacts of the folder the command ran from.
+            artifacts = store.resolve().parent / "mlartifacts"
+            args += ["--artifacts-destination", artifacts.as_uri()]
         args += ["--host", host, "--port", str(mlflow_port), "--workers", "1"]
         health = f"{url}/health"
         uis.append(_start("mlflow ui", _landing(url), health, args, log_dir / "mlflow-ui.log"))
     else:
         uis.append(UI("MLflow (tracking server)", _landing(mask_url(tracking_uri).rstrip("/"))))
     url = f"http://{host}:{dashboard_port}"
-    args = [_executable("optuna-dashboard"), storage, "--host", host]
-    args += ["--port", str(dashboard_port)]
+    args = [dashboard, storage, "--host", host, "--port", str(dashboard_port)]
     try:
         uis.append(_start("optuna-dashboard", url, f"{url}/api/meta", args, log_dir / "dash.log"))
     except BaseException:
