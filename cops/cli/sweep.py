@@ -418,19 +418,14 @@ def demo(
     from cops.sweep import run_sweep
 
     spec = Path("ablation_contr")  # ./sweeps/ablation_contr.yaml, else the shipped one
-    # deferred: cops._util defines a pydantic model (~150 ms), kept out of --help.
-    from cops._util import mask_url
-
     sweep = _sweep(spec, profile="synthetic", runs_dir=runs_dir)
     result = run_sweep(sweep, workers=workers, objective="fit")
     _print_status(sweep)
     if result.progress.finished:
         _publish_table(sweep)
         _register_models(sweep)
-    typer.echo(
-        f"watch: mlflow ui --backend-store-uri {mask_url(sweep.tracking_uri)}  |  "
-        f"optuna-dashboard {mask_url(sweep.storage_url)}"
-    )
+    where = f" --runs-dir {runs_dir}" if runs_dir is not None else ""
+    typer.echo(f"watch: cops-sweep ui{where}  (MLflow on :5000, optuna-dashboard on :8080)")
     if result.progress.finished:
         load = f"model, cfg = cops.load_model('{sweep.best_model()}')"
         typer.echo(f"eval:  cops-sweep eval {sweep.best_model()} --split test_night")
