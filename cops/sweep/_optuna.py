@@ -211,13 +211,34 @@ def record_axes(sweep: Sweep, trial: optuna.Trial, flat: Mapping[str, Any]) -> N
 
 
 def write_note(study_or_trial: optuna.Study | optuna.Trial, body: str) -> bool:
-    """``optuna_dashboard.save_note`` when the note differs; True when it wrote one."""
+    """``optuna_dashboard.save_note`` unless cops last wrote this same note; True when written.
+
+    A study system attr (``cops:note_sha256``, ``cops:<trial id>:note_sha256`` for a trial)
+    holds the SHA-256 of the note cops last wrote, so an unchanged note costs one read and
+    not the import of optuna-dashboard (about 2 s: it loads scikit-learn for its importance
+    plot), paid by every worker and command that opens the study. A note the user edited
+    in the dashboard stays until cops's own text for it changes.
+    """
+    import hashlib
+
+    import optuna
+
+    if isinstance(study_or_trial, optuna.Study):
+        storage, study_id, trial_id = study_or_trial._storage, study_or_trial._study_id, None
+    else:
+        storage, study_id = study_or_trial.storage, study_or_trial.study._study_id
+        trial_id = study_or_trial._trial_id
+    key = "cops:note_sha256" if trial_id is None else f"cops:{trial_id}:note_sha256"
+    digest = hashlib.sha256(body.encode()).hexdigest()
+    if storage.get_study_system_attrs(study_id).get(key) == digest:
+        return False
     from optuna_dashboard import get_note, save_note
 
-    if get_note(study_or_trial) == body:
-        return False
-    save_note(study_or_trial, body)
-    return True
+    written = get_note(study_or_trial) != body
+    if written:
+        save_note(study_or_trial, body)
+    storage.set_study_system_attr(study_id, key, digest)
+    return written
 
 
 def _yaml(data: Any) -> str:

@@ -37,7 +37,7 @@ import os
 import socket
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -400,7 +400,29 @@ def _storage_class() -> type[optuna.storages.RDBStorage]:
                 )
             return stale + [row[0] for row in never_beat if row[0] not in stale]
 
+        def set_trial_user_attrs(self, trial_id: int, attrs: Mapping[str, Any]) -> None:
+            """Every attr in one transaction (``set_trial_user_attr`` commits each: a
+            finished trial's ~30 result attrs were ~30 commits)."""
+            with _create_scoped_session(self.scoped_session, True) as session:
+                for key, value in attrs.items():
+                    self._set_trial_attr_without_commit(
+                        session, models.TrialUserAttributeModel, trial_id, key, value
+                    )
+
     return _RDBStorage
+
+
+def set_user_attrs(
+    storage: optuna.storages.BaseStorage, trial_id: int, attrs: Mapping[str, Any]
+) -> None:
+    """Set a running trial's user attrs, in one transaction on cops's own RDB storage."""
+    backend = getattr(storage, "_backend", storage)  # under Optuna's cache, cops's RDB class
+    batch = getattr(backend, "set_trial_user_attrs", None)
+    if batch is not None:
+        batch(trial_id, attrs)
+        return
+    for key, value in attrs.items():  # another storage (in-memory, journal): one by one
+        storage.set_trial_user_attr(trial_id, key, value)
 
 
 # -- Idempotent re-queues -------------------------------------------------------------------------

@@ -62,6 +62,7 @@ from cops.sweep.storage import (
     register_host,
     requeue,
     retry_transient,
+    set_user_attrs,
     study_storage,
     trial_storage_id,
     try_claim,
@@ -523,10 +524,7 @@ def _record(
     what = f"recording trial id {trial_id}"
     values = [value] if state == TrialState.COMPLETE and value is not None else None
     try:
-        for key, v in attrs.items():
-            retry_transient(
-                functools.partial(storage.set_trial_user_attr, trial_id, key, v), what=what
-            )
+        retry_transient(functools.partial(set_user_attrs, storage, trial_id, attrs), what=what)
         return bool(
             retry_transient(
                 lambda: storage.set_trial_state_values(trial_id, state=state, values=values),

@@ -12,7 +12,7 @@ import pytest
 
 from cops._util import mask_url
 from cops.errors import StorageError
-from cops.sweep.storage import open_storage, register_host, storage_exists
+from cops.sweep.storage import open_storage, register_host, set_user_attrs, storage_exists
 
 
 def test_sqlite_storage_is_wal_and_read_only_opening_creates_nothing(tmp_path: Path) -> None:
@@ -51,3 +51,19 @@ def test_passwords_are_masked() -> None:
     with pytest.raises(StorageError) as info:
         open_storage("redis://user:s3cret@host:6379/0")
     assert "s3cret" not in str(info.value)
+
+
+def test_a_trials_result_attrs_are_one_transaction(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'optuna.db'}"
+    study = optuna.create_study(study_name="s", storage=open_storage(url))
+    trial = study.ask()
+    attrs = {f"metric:test/all/{k}": 1.0 for k in ("rmse", "mae", "irmse", "imae")}
+    set_user_attrs(study._storage, trial._trial_id, attrs)
+    assert study.trials[0].user_attrs == attrs
+    # A value that cannot be stored comes last: nothing of the batch is written.
+    with pytest.raises(TypeError):
+        set_user_attrs(study._storage, trial._trial_id, {"a": 1, "b": object()})
+    assert study.trials[0].user_attrs == attrs
+    with sqlite3.connect(tmp_path / "optuna.db") as db:  # no row of the failed batch
+        (count,) = db.execute("SELECT count(*) FROM trial_user_attributes").fetchone()
+    assert count == len(attrs)

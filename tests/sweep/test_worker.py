@@ -173,3 +173,34 @@ def test_queries_on_a_finished_sweep(stores: Path) -> None:
     frame = moved.results()
     assert frame[schema.COL_STALE].sum() == 6
     assert moved.progress().done == 0
+
+
+def test_an_unchanged_study_note_is_left_alone_without_loading_the_dashboard(
+    stores: Path,
+) -> None:
+    import subprocess
+    import sys
+
+    from optuna_dashboard import save_note
+
+    spec = write_spec(stores / "tiny.yaml", tiny_spec())
+    sweep = Sweep.load(spec, **sweep_options(stores))
+    study = sweep.study(create=True)
+    assert study is not None and "A grid of 3 cells" in get_note(study)
+    # Another process opening the study (a worker, `status`) finds cops's note unchanged:
+    # nothing is written and optuna-dashboard (2 s of imports, scikit-learn) is not loaded.
+    code = (
+        "import sys; from pathlib import Path; from cops.sweep import Sweep;"
+        "from tests.helpers.specs import sweep_options;"
+        f"s = Sweep.load({str(spec)!r}, **sweep_options(Path({str(stores)!r})));"
+        "s.study(create=True); print('optuna_dashboard' in sys.modules)"
+    )
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=root, check=True
+    )
+    assert out.stdout.strip() == "False", out.stderr[-2000:]
+    # A note the user edited in the dashboard stays until cops's own text for it changes.
+    save_note(study, "my reading of this grid")
+    again = sweep.study(create=True)
+    assert again is not None and get_note(again) == "my reading of this grid"
