@@ -3,7 +3,8 @@
 The demo reads ``./sweeps/ablation_contr.yaml`` before the shipped spec, so the test puts the
 shipped spec there with three of its eight cells and a tiny synthetic set: the same command, the
 same code path (run, status, table, registration, closing lines), in well under a minute.
-Then the closing lines are run as printed, and a second demo trains nothing.
+Then the closing lines are run as printed. (That a finished sweep run again trains and
+registers nothing is ``tests/sweep/test_models.py``'s.)
 """
 
 from __future__ import annotations
@@ -12,7 +13,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import optuna
 import yaml
 
 from tests.helpers.specs import SWEEPS
@@ -62,10 +62,3 @@ def test_the_demo_runs_publishes_registers_and_its_closing_lines_work(tmp_path: 
     used = _run([sys.executable, "-c", use + "; print(type(model).__name__)"], root)
     assert used.returncode == 0, used.stderr[-3000:]
     assert used.stdout.strip() == "DepthCompleter"  # (image, sparse) -> depth, in metres
-    # Once finished, the demo trains nothing and registers nothing twice.
-    again = _run([*cli, "demo"], root)
-    assert again.returncode == 0, again.stderr[-3000:]
-    assert "models: ablation_contr-synthetic (3 rows, 0 new)" in again.stdout
-    storage = f"sqlite:///{root / 'cops-runs' / 'optuna.db'}"
-    study = optuna.load_study(study_name="ablation_contr@synthetic", storage=storage)
-    assert len(study.trials) == 3
