@@ -50,7 +50,10 @@ def _log(topology: Topology, name: str) -> str:
 def test_a_worker_killed_mid_fit_resumes_and_its_run_is_reconciled(topology: Topology) -> None:
     spec = fit_spec(topology.root)
     spec["name"] = "killed_fit"
-    spec["base"]["overrides"]["trainer.max_epochs"] = 3
+    # Enough epochs after the first checkpoint that the kill lands mid-fit: with 3, a slow
+    # poll once landed after Lightning had finished (and ended the MLflow run) but before the
+    # worker recorded the trial.
+    spec["base"]["overrides"]["trainer.max_epochs"] = 8
     path = write_spec(topology.root / "fit.yaml", spec)
     sweep = topology.sweep(path)
     assert run_sweep(sweep, workers=0).enqueued.added == 1
