@@ -647,9 +647,7 @@ def ui(
         for one in uis:
             typer.echo(f"{one.name}: {one.url}")
         typer.echo("Ctrl-C stops them.")
-        ended = watch(uis)
-        if ended is not None:
-            fail(ended.failure(), code=1)
+        fail(watch(uis).failure(), code=1)
     except KeyboardInterrupt:
         pass
     finally:

@@ -189,7 +189,7 @@ def interrupt_on_sigterm() -> None:
     signal.signal(signal.SIGTERM, _interrupt)
 
 
-def watch(uis: Sequence[UI]) -> UI | None:
+def watch(uis: Sequence[UI]) -> UI:
     """Block until a started UI exits (returned) or this process is interrupted."""
     started = [ui for ui in uis if ui.proc is not None]
     while True:

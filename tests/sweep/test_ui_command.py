@@ -6,7 +6,6 @@ from __future__ import annotations
 import signal
 import socket
 import subprocess
-import time
 from pathlib import Path
 
 import optuna
@@ -15,25 +14,13 @@ import requests
 
 from cops import schema
 from tests.helpers.cli import cops_sweep, files_under, one_line_error, run_cli
-from tests.helpers.services import free_port
+from tests.helpers.services import free_port, wait_for
 
 
 def _storage(root: Path) -> str:
     url = f"sqlite:///{root / 'optuna.db'}"
     optuna.create_study(study_name="s", storage=url)
     return url
-
-
-def _wait_for_line(log: Path, needle: str, proc: subprocess.Popen[bytes], timeout: float) -> str:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        text = log.read_text() if log.is_file() else ""
-        if needle in text:
-            return text
-        if proc.poll() is not None:
-            raise AssertionError(f"exited with {proc.returncode}: {text}")
-        time.sleep(0.3)
-    raise AssertionError(f"{needle!r} not printed in {timeout:.0f} s: {log.read_text()}")
 
 
 def test_it_serves_the_dashboard_names_the_tracking_server_and_stops_both(tmp_path: Path) -> None:
@@ -44,7 +31,10 @@ def test_it_serves_the_dashboard_names_the_tracking_server_and_stops_both(tmp_pa
     with log.open("wb") as out:
         proc = cops_sweep(*args, cwd=tmp_path, stdout=out, stderr=subprocess.STDOUT)
     try:
-        text = _wait_for_line(log, "Ctrl-C stops them", proc, timeout=90)
+        printed = lambda: "Ctrl-C stops them" in log.read_text() or proc.poll() is not None  # noqa: E731
+        wait_for("cops-sweep ui's addresses", printed, timeout=90)
+        text = log.read_text()
+        assert proc.poll() is None, text
         # A tracking server is a UI already: named (in its training view), not started.
         view = schema.MLFLOW_UI_TRAINING_VIEW
         assert f"MLflow (tracking server): http://127.0.0.1:9/#/experiments?{view}" in text
