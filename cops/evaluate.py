@@ -51,7 +51,7 @@ from cops.data.synth import ensure_synthetic
 from cops.errors import ConfigError, DataError
 from cops.metrics import MetricAccumulator, per_image_metrics, to_gt_resolution
 from cops.networks import DepthNetwork, predict_depth
-from cops.train import write_panel
+from cops.viz import write_prediction_panel
 
 __all__ = ["GT_KINDS", "EvalResult", "ImageRow", "evaluate"]
 
@@ -404,7 +404,7 @@ def evaluate(
                         drawn += 1
                         path = panel_root / key / f"{frame.replace('/', '_')}.png"
                         one = _one(batch, i, batch["gt_dense"] if dense else batch["gt"])
-                        write_panel(path, one, pred[i : i + 1], max_depth=plan.max_depth)
+                        write_prediction_panel(path, one, pred[i : i + 1], max_depth=plan.max_depth)
                         panels.append(path)
     metrics = _results(accs, suffix="/dense" if dense else "")
     notes: list[str] = []

@@ -53,7 +53,7 @@ from cops.networks import DepthNetwork, NetOutput, build_network, predict_depth
 from cops.networks.pretrained import REPORT_ARTIFACT
 from cops.networks.testtime import TEST_TIME_ARTIFACT, resolve_flip
 from cops.schema import METRIC_NAMES
-from cops.viz import colorize_depth, colorize_error, image_to_uint8, labelled_panel
+from cops.viz import write_prediction_panel
 
 __all__ = [
     "ChannelsLast",
@@ -219,7 +219,9 @@ class CopsModule(pl.LightningModule):
             self._test[f"{condition}/dense"].update(pred, batch["gt_dense"], keys=batch["frame"])
         if self.panel_dir is not None and condition not in self._panels_written:
             self._panels_written.add(condition)
-            write_panel(self.panel_dir / f"{condition}.png", batch, pred, max_depth=self.max_depth)
+            write_prediction_panel(
+                self.panel_dir / f"{condition}.png", batch, pred, max_depth=self.max_depth
+            )
 
     def on_test_epoch_end(self) -> None:
         results: dict[str, float] = {}
@@ -420,37 +422,6 @@ class EMACallback(Callback):
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.decay = float(state_dict["decay"])
         self.shadow = dict(state_dict["shadow"])
-
-
-def write_panel(path: Path, batch: Batch, pred: Tensor, *, max_depth: float | None) -> None:
-    """image | sparse | prediction | GT | |error| of a batch's first sample, as a PNG, ending
-    with the depth tiles' colour scale."""
-    import cv2
-
-    image = batch["image"][0].detach().float().cpu().numpy()  # (3, H, W)
-    sparse = batch["sparse"][0, 0].detach().float().cpu().numpy()
-    gt = batch["gt"][0, 0].detach().float().cpu().numpy()
-    p = pred[0, 0].detach().float().cpu().numpy()
-    top = float(max_depth or max(gt.max(), p.max(), 1.0))
-    valid = gt > 0
-    error = abs(p - gt)
-    tiles = [
-        image_to_uint8(image),
-        colorize_depth(sparse, max_depth=top, dilate=1),
-        colorize_depth(p, max_depth=top),
-        colorize_depth(gt, max_depth=top),
-        colorize_error(error, valid=valid, max_error=max(top / 10.0, 1e-3)),
-    ]
-    mae = float(error[valid].mean()) if valid.any() else float("nan")
-    labels = [
-        f"image, {batch['condition'][0]}: {batch['frame'][0]}",  # a narrow tile cuts the end
-        "sparse LiDAR input",
-        "prediction",
-        "ground truth (black = none)",
-        f"|error| on GT pixels, 0..{top / 10.0:.1f} m (MAE {mae:.2f} m)",
-    ]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), labelled_panel(tiles, labels, colorbar=(0.0, top)))
 
 
 _STRATEGIES = {

@@ -8,9 +8,16 @@ dilated for display only, so single LiDAR points are visible at small sizes.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+
+if TYPE_CHECKING:
+    from torch import Tensor
+
+    from cops.data.batch import Batch
 
 __all__ = [
     "colorize_depth",
@@ -19,6 +26,7 @@ __all__ = [
     "image_to_uint8",
     "labelled_panel",
     "titled",
+    "write_prediction_panel",
 ]
 
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
@@ -139,3 +147,34 @@ def labelled_panel(
         for t in out
     ]
     return np.concatenate(padded, axis=0)
+
+
+def write_prediction_panel(
+    path: Path, batch: Batch, pred: Tensor, *, max_depth: float | None
+) -> None:
+    """image | sparse | prediction | GT | |error| of a batch's first sample, as a PNG, ending
+    with the depth tiles' colour scale."""
+    image = batch["image"][0].detach().float().cpu().numpy()  # (3, H, W)
+    sparse = batch["sparse"][0, 0].detach().float().cpu().numpy()
+    gt = batch["gt"][0, 0].detach().float().cpu().numpy()
+    p = pred[0, 0].detach().float().cpu().numpy()
+    top = float(max_depth or max(gt.max(), p.max(), 1.0))
+    valid = gt > 0
+    error = abs(p - gt)
+    tiles = [
+        image_to_uint8(image),
+        colorize_depth(sparse, max_depth=top, dilate=1),
+        colorize_depth(p, max_depth=top),
+        colorize_depth(gt, max_depth=top),
+        colorize_error(error, valid=valid, max_error=max(top / 10.0, 1e-3)),
+    ]
+    mae = float(error[valid].mean()) if valid.any() else float("nan")
+    labels = [
+        f"image, {batch['condition'][0]}: {batch['frame'][0]}",  # a narrow tile cuts the end
+        "sparse LiDAR input",
+        "prediction",
+        "ground truth (black = none)",
+        f"|error| on GT pixels, 0..{top / 10.0:.1f} m (MAE {mae:.2f} m)",
+    ]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), labelled_panel(tiles, labels, colorbar=(0.0, top)))

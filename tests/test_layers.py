@@ -192,6 +192,12 @@ print(",".join(heavy))
         # The tables and the service's front load no torch, Optuna or MLflow until used.
         ("cops.tables", ("torch", "optuna", "mlflow", "cops.sweep")),
         ("cops.sweep", ("torch", "optuna", "mlflow", "lightning")),
+        # Using a trained model is not training: eval, predict, export and loading a model
+        # leave Lightning (and the torchmetrics it imports, about 5 s) unloaded.
+        ("cops.evaluate", ("lightning", "torchmetrics")),
+        ("cops.predict", ("lightning", "torchmetrics")),
+        ("cops.export", ("lightning", "torchmetrics")),
+        ("cops.sweep.models", ("lightning", "torchmetrics")),
         # --help stays instant: no torch, no sweep service, no pydantic model built.
         ("cops.cli", ("torch", "optuna", "mlflow", "cops.sweep", "cops.data.ms2", "cops._util")),
     ],
