@@ -86,7 +86,14 @@ class _StderrHandler(logging.StreamHandler):
 
 def run(app: typer.Typer) -> None:
     """Run ``app``; bad input (any ``CopsError``, or a ``UsageError``) becomes
-    ``error: <one line>`` on stderr and exit code 2."""
+    ``error: <one line>`` on stderr and exit code 2.
+
+    MLflow draws a progress bar for every artifact download (a checkpoint, a registered
+    model); where stderr is not a terminal (a pipe, a worker's log file) that is a line of
+    carriage-return noise per file, so it is off there unless the user set
+    ``MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR`` themselves."""
+    if not sys.stderr.isatty():
+        os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     try:
         app()  # standalone: click prints its own usage errors and exits 2
     except KeyboardInterrupt:

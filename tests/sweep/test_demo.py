@@ -58,6 +58,7 @@ def test_the_demo_runs_publishes_registers_and_its_closing_lines_work(tmp_path: 
     evaluated = _run([*cli, *lines["eval"].split()[1:]], root)
     assert evaluated.returncode == 0, evaluated.stderr[-3000:]
     assert "test_night" in evaluated.stdout
+    assert "Downloading artifacts" not in evaluated.stderr  # MLflow's bar, off in a pipe
     use = lines["use"].removeprefix('python -c "').removesuffix('"')
     used = _run([sys.executable, "-c", use + "; print(type(model).__name__)"], root)
     assert used.returncode == 0, used.stderr[-3000:]
