@@ -5,11 +5,14 @@ from __future__ import annotations
 import logging
 import os
 import sys
-from typing import NoReturn
+from typing import TYPE_CHECKING, NoReturn
 
 import typer
 
 from cops.errors import CopsError, PreflightError
+
+if TYPE_CHECKING:
+    from cops.sweep import Sweep
 
 __all__ = ["LOG_LEVELS", "UsageError", "fail", "render_error", "run", "setup_logging"]
 
@@ -44,6 +47,24 @@ def fail(message: str, code: int = 2) -> NoReturn:
     """Print ``error: message`` on stderr as one line and exit with ``code``."""
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(code)
+
+
+def note_other_profiles(sweep: Sweep) -> None:
+    """For a sweep with no study yet: one ``note:`` line on stderr when the store holds the
+    same spec under another profile (``cops-sweep table ablation_contr`` after ``make demo``,
+    which ran ``--profile synthetic``), so an empty result is not taken for a lost one."""
+    others = sweep.other_profiles()
+    if not others:
+        return
+    # deferred: --help must not import cops._util (test_layers).
+    from cops._util import mask_url
+
+    which = f"profile {others[0]}" if len(others) == 1 else f"profiles {', '.join(others)}"
+    typer.echo(
+        f"note: no study {sweep.name} in {mask_url(sweep.storage_url)} yet; it holds "
+        f"{sweep.spec.name} with {which}: add --profile {others[0]}",
+        err=True,
+    )
 
 
 def render_error(exc: CopsError) -> str:

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from cops import schema
-from cops.cli._common import fail
+from cops.cli._common import fail, note_other_profiles
 
 if TYPE_CHECKING:
     from typing_extensions import Unpack
@@ -464,6 +464,7 @@ def status(
     )
     if sweep.study() is None:
         sweep.check_overrides()  # a study of other --data-root/--set: say so, not "0 done"
+        note_other_profiles(sweep)
     _echo_reconcile(reconcile_sweep(sweep, reap=False))
     _print_status(sweep)
 

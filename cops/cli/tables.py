@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from cops.cli._common import fail
+from cops.cli._common import fail, note_other_profiles
 from cops.cli.sweep import (
     DataRootOpt,
     ProfileOpt,
@@ -66,6 +66,7 @@ def _load(
     )
     if sweep.study() is None:
         sweep.check_overrides()  # a study of other --data-root/--set: say so, not an empty table
+        note_other_profiles(sweep)
     return sweep
 
 

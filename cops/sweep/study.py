@@ -303,6 +303,22 @@ class Sweep:
                     field="storage",
                 )
 
+    def other_profiles(self) -> list[str]:
+        """The profiles of this spec that have a study in the store, other than this one's,
+        in the store's order (a user who ran the demo, ``synthetic``, and then asks for the
+        default ``paper`` is told where the results are)."""
+        storage = self.storage()
+        if storage is None:
+            return []
+        prefix = f"{self.spec.name}@"
+        found: list[str] = []
+        for frozen in storage.get_all_studies():
+            if frozen.study_name.startswith(prefix):
+                profile = frozen.study_name.removeprefix(prefix).split("+", 1)[0]
+                if profile != self.profile and profile not in found:
+                    found.append(profile)
+        return found
+
     def study(self, *, create: bool = False) -> optuna.Study | None:
         """The Optuna study (created with ``create=True``; otherwise None when missing)."""
         if self._study is None:

@@ -204,3 +204,22 @@ def test_a_failed_cell_makes_run_exit_1_with_its_reason(
     assert "resnet99" in reason and reason.endswith("worker-0.log")
     code, out, _ = cli_output(["status", str(path), *cli_args(tmp_path, heartbeat=False)], capsys)
     assert code == 0 and "failed: trial 1 'bad backbone' seed 0: " in out
+
+
+def test_a_profile_with_no_study_names_the_profiles_the_store_holds(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    table = {"caption": "tiny", "metrics": ["rmse"], "baseline": {"loss.contrastive.n": 30}}
+    path = write_spec(tmp_path / "tiny.yaml", tiny_spec(table=table))
+    stores = cli_args(tmp_path, heartbeat=False)
+    args = ["run", str(path), "--profile", "synthetic", *cli_args(tmp_path), "--workers", "0"]
+    assert cli_output(args, capsys)[0] == 0
+    note = (
+        f"note: no study tiny@paper in sqlite:///{tmp_path / 'optuna.db'} yet; it holds tiny "
+        "with profile synthetic: add --profile synthetic\n"
+    )
+    for command in ("status", "table"):
+        code, out, err = cli_output([command, str(path), *stores], capsys)
+        assert code == 0 and err == note, err
+        code, out, err = cli_output([command, str(path), "--profile", "synthetic", *stores], capsys)
+        assert code == 0 and "note:" not in err, err
