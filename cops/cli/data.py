@@ -184,6 +184,7 @@ def register(app: typer.Typer) -> None:
     data = typer.Typer(
         help="Datasets: write the synthetic all-day set, check a tree, look at a sample.",
         no_args_is_help=True,
+        rich_markup_mode="markdown",
     )
     data.command("synth")(synth)
     data.command("check")(check)

@@ -34,7 +34,7 @@ TrackingOpt = Annotated[
         "--tracking-uri",
         envvar="MLFLOW_TRACKING_URI",
         help="MLflow tracking URI for run ids and models:/ names "
-        "(default: sqlite:///<runs dir>/mlflow.db).",
+        "(default: `sqlite:///<runs dir>/mlflow.db`).",
     ),
 ]
 
@@ -213,7 +213,7 @@ def eval_model(
         typer.Option(
             "--out",
             help="Folder for per_image.csv, table.md and panels/ "
-            "(default: <runs dir>/eval/<run id or checkpoint>).",
+            "(default: `<runs dir>/eval/<run id or checkpoint>`).",
         ),
     ] = None,
     log: Annotated[
@@ -335,7 +335,7 @@ def predict(
         Path,
         typer.Option(
             "--input",
-            help="An MS2 tree, a ViViD tree, or <name>.png + <name>_depth.png pairs "
+            help="An MS2 tree, a ViViD tree, or `<name>.png` + `<name>_depth.png` pairs "
             "(cops.predict); never written to.",
             show_default=False,
         ),
@@ -343,11 +343,11 @@ def predict(
     out: Annotated[
         Path,
         typer.Option(
-            "--out", help="Where <name>.png (uint16, metres x 256) goes.", show_default=False
+            "--out", help="Where `<name>.png` (uint16, metres x 256) goes.", show_default=False
         ),
     ],
     preview: Annotated[
-        bool, typer.Option("--preview", help="Also write <name>_preview.png, colourised.")
+        bool, typer.Option("--preview", help="Also write `<name>_preview.png`, colourised.")
     ] = False,
     batch_size: Annotated[int, typer.Option("--batch-size", min=1, help="Images per pass.")] = 4,
     device: _DeviceOpt = "auto",

@@ -61,7 +61,7 @@ StorageOpt = Annotated[
     typer.Option(
         "--storage",
         envvar="COPS_STORAGE",
-        help="Optuna storage URL (default: sqlite:///<runs dir>/optuna.db).",
+        help="Optuna storage URL (default: `sqlite:///<runs dir>/optuna.db`).",
     ),
 ]
 TrackingOpt = Annotated[
@@ -69,7 +69,7 @@ TrackingOpt = Annotated[
     typer.Option(
         "--tracking-uri",
         envvar="MLFLOW_TRACKING_URI",
-        help="MLflow tracking URI (default: sqlite:///<runs dir>/mlflow.db).",
+        help="MLflow tracking URI (default: `sqlite:///<runs dir>/mlflow.db`).",
     ),
 ]
 RunsDirOpt = Annotated[

@@ -25,7 +25,9 @@ def train(
     ] = None,
     ckpt_dir: Annotated[
         Path | None,
-        typer.Option(help="Checkpoints, config and panels; default cops-runs/train/<config hash>."),
+        typer.Option(
+            help="Checkpoints, config and panels; default `cops-runs/train/<config hash>`."
+        ),
     ] = None,
     tracking_uri: Annotated[
         str | None,

@@ -106,3 +106,18 @@ def test_status_and_studies_on_an_empty_store_create_nothing(
     )
     assert code == 0 and "no studies" in out
     assert files_under(workdir) == {Path("ok.yaml")}
+
+
+def test_help_reads_as_paragraphs_and_keeps_its_placeholders(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A docstring's line breaks are not the terminal's: a wide terminal shows a command's
+    summary on one line, and ``<runs dir>`` is not taken for markup and dropped."""
+    monkeypatch.setenv("COLUMNS", "200")
+    code, out, _ = cli_output(["--help"], capsys)
+    assert code == 0
+    assert "then run them in local worker processes. Exits 1 when a trial of this run" in out
+    code, out, _ = cli_output(["run", "--help"], capsys)
+    assert code == 0 and "(default: sqlite:///<runs dir>/optuna.db)" in out, out
+    code, out, _ = cli_output(["data", "--help"], capsys)
+    assert code == 0 and "write the synthetic all-day set" in out
