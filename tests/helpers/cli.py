@@ -18,7 +18,7 @@ from cops.cli import main
 
 def run_cli(*args: str) -> int:
     """``cops-sweep ARGS`` in-process; its exit code."""
-    argv = sys.argv
+    argv, environ = sys.argv, dict(os.environ)
     sys.argv = ["cops-sweep", *args]
     try:
         main()
@@ -26,6 +26,10 @@ def run_cli(*args: str) -> int:
         return int(exc.code or 0)
     finally:
         sys.argv = argv
+        # What the command set in its environment (MLflow's progress-bar switch) ends with it,
+        # as with a process of its own.
+        os.environ.clear()
+        os.environ.update(environ)
         # The command set up cops's logging for a terminal (its own handler, no propagation);
         # give later tests' caplog the records again, as in a fresh process.
         package = logging.getLogger("cops")

@@ -219,7 +219,9 @@ def test_a_profile_with_no_study_names_the_profiles_the_store_holds(
         "with profile synthetic: add --profile synthetic\n"
     )
     for command in ("status", "table"):
-        code, out, err = cli_output([command, str(path), *stores], capsys)
+        code, _, err = cli_output([command, str(path), *stores], capsys)
         assert code == 0 and err == note, err
-        code, out, err = cli_output([command, str(path), "--profile", "synthetic", *stores], capsys)
+        synthetic = [command, str(path), "--profile", "synthetic", *stores]
+        code, out, err = cli_output(synthetic, capsys)
         assert code == 0 and "note:" not in err, err
+        assert "tiny@synthetic" in out if command == "status" else "| L_base" in out, out
