@@ -650,9 +650,10 @@ def ui(
         typer.echo("Ctrl-C stops them.")
         fail(watch(uis).failure(), code=1)
     except KeyboardInterrupt:
-        pass
-    finally:
         stop(uis)
+        typer.echo("stopped " + " and ".join(u.name for u in uis if u.proc is not None))
+    finally:
+        stop(uis)  # also after a failure; stopping twice is a no-op
 
 
 def specs() -> None:

@@ -45,6 +45,7 @@ def test_it_serves_the_dashboard_names_the_tracking_server_and_stops_both(tmp_pa
         proc.send_signal(signal.SIGTERM)
         code = proc.wait(timeout=30)
     assert code == 0, log.read_text()
+    assert log.read_text().splitlines()[-1] == "stopped optuna-dashboard"  # what it started
     with pytest.raises(requests.ConnectionError):  # the dashboard went with it
         requests.get(f"http://127.0.0.1:{port}/api/meta", timeout=2)
 
