@@ -165,6 +165,9 @@ MLFLOW_PARENT_RUN_ID = "mlflow.parentRunId"
 MLFLOW_EXPERIMENT_KIND = "mlflow.experimentKind"
 EXPERIMENT_KIND_TRAINING = "custom_model_development"
 MLFLOW_UI_TRAINING_VIEW = "workflowType=machine_learning"
+#: The ports ``cops-sweep ui`` serves on by default (``mlflow ui``'s and optuna-dashboard's own).
+MLFLOW_UI_PORT = 5000
+DASHBOARD_PORT = 8080
 #: Values of ``TAG_ROLE``.
 ROLE_STUDY = "study"
 ROLE_TRIAL = "trial"

@@ -49,10 +49,13 @@ def fail(message: str, code: int = 2) -> NoReturn:
     raise typer.Exit(code)
 
 
-def note_other_profiles(sweep: Sweep) -> None:
-    """For a sweep with no study yet: one ``note:`` line on stderr when the store holds the
-    same spec under another profile (``cops-sweep table ablation_contr`` after ``make demo``,
-    which ran ``--profile synthetic``), so an empty result is not taken for a lost one."""
+def explain_missing_study(sweep: Sweep) -> None:
+    """For a sweep with no study yet (``status``, ``table``, ``plot``): a study of the same
+    spec and profile with other ``--set``/``--data-root`` is an error naming them
+    (``Sweep.check_overrides``); one of another profile is a ``note:`` line on stderr
+    (``cops-sweep table ablation_contr`` after ``make demo``, which ran ``--profile
+    synthetic``), so an empty result is not taken for a lost one."""
+    sweep.check_overrides()
     others = sweep.other_profiles()
     if not others:
         return

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from cops import schema
-from cops.cli._common import fail, note_other_profiles
+from cops.cli._common import explain_missing_study, fail
 
 if TYPE_CHECKING:
     from typing_extensions import Unpack
@@ -425,7 +425,8 @@ def demo(
         _publish_table(sweep)
         _register_models(sweep)
     where = f" --runs-dir {runs_dir}" if runs_dir is not None else ""
-    typer.echo(f"watch: cops-sweep ui{where}  (MLflow on :5000, optuna-dashboard on :8080)")
+    ports = f"MLflow on :{schema.MLFLOW_UI_PORT}, optuna-dashboard on :{schema.DASHBOARD_PORT}"
+    typer.echo(f"watch: cops-sweep ui{where}  ({ports})")
     if result.progress.finished:
         load = f"model, cfg = cops.load_model('{sweep.best_model()}')"
         typer.echo(f"eval:  cops-sweep eval {sweep.best_model()} --split test_night")
@@ -463,8 +464,7 @@ def status(
         runs_dir=runs_dir,
     )
     if sweep.study() is None:
-        sweep.check_overrides()  # a study of other --data-root/--set: say so, not "0 done"
-        note_other_profiles(sweep)
+        explain_missing_study(sweep)  # not "0 done" where the results are elsewhere
     _echo_reconcile(reconcile_sweep(sweep, reap=False))
     _print_status(sweep)
 
@@ -618,10 +618,12 @@ def ui(
     host: Annotated[
         str, typer.Option(help="Address both UIs listen on (neither has a login).")
     ] = "127.0.0.1",
-    mlflow_port: Annotated[int, typer.Option(min=1, max=65535, help="mlflow ui's port.")] = 5000,
+    mlflow_port: Annotated[
+        int, typer.Option(min=1, max=65535, help="mlflow ui's port.")
+    ] = schema.MLFLOW_UI_PORT,
     dashboard_port: Annotated[
         int, typer.Option(min=1, max=65535, help="optuna-dashboard's port.")
-    ] = 8080,
+    ] = schema.DASHBOARD_PORT,
 ) -> None:
     """Open the runs folder's studies in MLflow's UI and optuna-dashboard (Ctrl-C stops both).
 
@@ -648,12 +650,12 @@ def ui(
         for one in uis:
             typer.echo(f"{one.name}: {one.url}")
         typer.echo("Ctrl-C stops them.")
-        fail(watch(uis).failure(), code=1)
+        fail(watch(uis).failure(), code=1)  # watch returns only when a UI has exited
     except KeyboardInterrupt:
-        stop(uis)
-        typer.echo("stopped " + " and ".join(u.name for u in uis if u.proc is not None))
+        pass
     finally:
-        stop(uis)  # also after a failure; stopping twice is a no-op
+        stop(uis)
+    typer.echo("stopped " + " and ".join(u.name for u in uis if u.proc is not None))
 
 
 def specs() -> None:

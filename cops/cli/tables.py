@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from cops.cli._common import fail, note_other_profiles
+from cops.cli._common import explain_missing_study, fail
 from cops.cli.sweep import (
     DataRootOpt,
     ProfileOpt,
@@ -65,8 +65,7 @@ def _load(
         overrides=user_overrides(data_root, sets),
     )
     if sweep.study() is None:
-        sweep.check_overrides()  # a study of other --data-root/--set: say so, not an empty table
-        note_other_profiles(sweep)
+        explain_missing_study(sweep)  # not an empty table where the results are elsewhere
     return sweep
 
 

@@ -50,7 +50,7 @@ __all__ = [
 
 #: Where ``mlflow ui`` serves by default: the base of the links a SQLite-tracked sweep's notes
 #: carry (a tracking server's links use its own address).
-MLFLOW_UI_DEFAULT = "http://127.0.0.1:5000"
+MLFLOW_UI_DEFAULT = f"http://127.0.0.1:{schema.MLFLOW_UI_PORT}"
 
 
 def check_table(sweep: Sweep) -> Table:

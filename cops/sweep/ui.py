@@ -94,8 +94,8 @@ def start_uis(
     tracking_uri: str,
     log_dir: Path,
     host: str = "127.0.0.1",
-    mlflow_port: int = 5000,
-    dashboard_port: int = 8080,
+    mlflow_port: int = schema.MLFLOW_UI_PORT,
+    dashboard_port: int = schema.DASHBOARD_PORT,
 ) -> list[UI]:
     """Start ``mlflow ui`` (for a database tracking store) and ``optuna-dashboard``.
 

@@ -31,7 +31,10 @@ def test_it_serves_the_dashboard_names_the_tracking_server_and_stops_both(tmp_pa
     with log.open("wb") as out:
         proc = cops_sweep(*args, cwd=tmp_path, stdout=out, stderr=subprocess.STDOUT)
     try:
-        printed = lambda: "Ctrl-C stops them" in log.read_text() or proc.poll() is not None  # noqa: E731
+
+        def printed() -> bool:
+            return "Ctrl-C stops them" in log.read_text() or proc.poll() is not None
+
         wait_for("cops-sweep ui's addresses", printed, timeout=90)
         text = log.read_text()
         assert proc.poll() is None, text

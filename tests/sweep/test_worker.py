@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 
 import optuna
 import pytest
 from mlflow.tracking import MlflowClient
-from optuna_dashboard import get_note
+from optuna_dashboard import get_note, save_note
 
 from cops import schema
 from cops.sweep import Sweep, TrialContext, list_studies, run_sweep, run_worker, trivial_objective
@@ -178,11 +180,6 @@ def test_queries_on_a_finished_sweep(stores: Path) -> None:
 def test_an_unchanged_study_note_is_left_alone_without_loading_the_dashboard(
     stores: Path,
 ) -> None:
-    import subprocess
-    import sys
-
-    from optuna_dashboard import save_note
-
     spec = write_spec(stores / "tiny.yaml", tiny_spec())
     sweep = Sweep.load(spec, **sweep_options(stores))
     study = sweep.study(create=True)
