@@ -16,7 +16,13 @@ real training step through ``cops.train.fit`` (tiny NLSPN on a 20-frame syntheti
 train, val and test batch), whose overhead is the figure the issue targets (<= 0.5 s per trial,
 and cops-sweep <= 1.5x plain).
 
-    .venv/bin/python -m benchmarks.bench_sweep [--trials 20] [--skip-fit]
+With ``--rounds K`` (default 3) the two trivial variants run K times in turn, plain then
+cops-sweep, each round on fresh stores in a folder of its own, so that load from other jobs
+hits both alike; the table shows the medians and each round's ratio is printed. (One round
+of 20 trials of ~0.1 s is at the mercy of the machine: single runs gave ratios of 1.20 to
+1.64 within ten minutes.)
+
+    .venv/bin/python -m benchmarks.bench_sweep [--trials 20] [--rounds 3] [--skip-fit]
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import statistics
 import tempfile
 import time
 import warnings
@@ -144,19 +151,30 @@ def bench_plain(root: Path, n_trials: int) -> dict[str, float]:
     return {"wall": wall, "inside": inside, "overhead": (wall - inside) / n_trials}
 
 
+def _median(runs: list[dict[str, float]]) -> dict[str, float]:
+    return {key: statistics.median(r[key] for r in runs) for key in runs[0]}
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=20)
+    parser.add_argument("--rounds", type=int, default=3, help="plain / cops-sweep rounds")
     parser.add_argument("--skip-fit", action="store_true", help="only the trivial objective")
     args = parser.parse_args(argv)
     root = Path(tempfile.mkdtemp(prefix="bench_sweep_"))
     cwd = os.getcwd()
     os.chdir(root)  # the synthetic set and every store land in the scratch folder
     try:
-        _init_mlflow(f"sqlite:///{root / 'cops-mlflow.db'}")
         print(f"machine: {describe()}")
-        plain = bench_plain(root, args.trials)
-        cops = bench_cops(root, args.trials, fit=False)
+        plains, copses = [], []
+        for i in range(args.rounds):
+            folder = root / f"round-{i}"
+            folder.mkdir()
+            _init_mlflow(f"sqlite:///{folder / 'cops-mlflow.db'}")
+            plains.append(bench_plain(folder, args.trials))
+            copses.append(bench_cops(folder, args.trials, fit=False))
+        ratios = [c["overhead"] / p["overhead"] for p, c in zip(plains, copses, strict=True)]
+        plain, cops = _median(plains), _median(copses)
         rows = [("plain optimize + MLflowCallback, trivial", plain), ("cops-sweep, trivial", cops)]
         if not args.skip_fit:
             from cops.config import resolve_config
@@ -165,14 +183,18 @@ def main(argv: list[str] | None = None) -> None:
             cfg = resolve_config("synthetic")
             assert cfg.data.synthesize is not None
             ensure_synthetic(Path(cfg.data.root), cfg.data.synthesize)  # outside the timing
+            _init_mlflow(f"sqlite:///{root / 'cops-mlflow.db'}")
             rows.append(
                 ("cops-sweep, one training step (fit)", bench_cops(root, args.trials, fit=True))
             )
-        print(f"{args.trials} trials, SQLite Optuna + local SQLite MLflow")
+        print(f"{args.trials} trials, SQLite Optuna + local SQLite MLflow; trivial rows: median")
+        print(f"of {args.rounds} rounds")
         print(f"{'variant':42s} {'wall s':>8s} {'inside s':>9s} {'overhead s/trial':>17s}")
         for name, r in rows:
             print(f"{name:42s} {r['wall']:8.2f} {r['inside']:9.2f} {r['overhead']:17.3f}")
-        print(f"ratio cops-sweep / plain (trivial): {cops['overhead'] / plain['overhead']:.2f}")
+        each = ", ".join(f"{r:.2f}" for r in ratios)
+        median = statistics.median(ratios)
+        print(f"ratio cops-sweep / plain (trivial): median {median:.2f} ({each})")
     finally:
         os.chdir(cwd)
         shutil.rmtree(root, ignore_errors=True)
