@@ -147,6 +147,8 @@ TAG_CKPT_SIZE = "cops.ckpt.size"  # bytes
 TAG_RESUMED_FROM_RUN = "cops.resumed_from.run"  # the run whose checkpoint a retry resumed
 TAG_RESUMED_FROM_EPOCH = "cops.resumed_from.epoch"  # the epoch it resumed at (epochs saved)
 TAG_DEVICE = "cops.device"  # as ATTR_DEVICE, on the trial's run
+TAG_SLURM_JOB = "cops.slurm.job_id"  # as ATTR_SLURM_JOB
+TAG_SLURM_TASK = "cops.slurm.array_task_id"  # as ATTR_SLURM_TASK
 TAG_BEST_RUN_ID = "cops.best_run_id"  # on the parent run: the best trial's child run
 TAG_BEST_LABEL = "cops.best_label"  # on the parent run: the best trial's row label
 #: The prefix of the best trial's metrics logged on the parent run (``best/test/all/rmse``).
@@ -218,6 +220,9 @@ ATTR_PRUNED = "pruned"
 ATTR_RESUMED_FROM = "resumed_from"  # {"run_id", "epoch", "source": "local" | "mlflow"}
 ATTR_DEVICE = "device"  # the worker's device: "cuda:2" (its CUDA_VISIBLE_DEVICES), "cpu"
 ATTR_THREADS = "threads"  # the worker's torch intra-op threads during the trial
+ATTR_SLURM_JOB = "slurm_job"  # the SLURM job that ran it: "<array job>_<task>" or "<job>"
+ATTR_SLURM_TASK = "slurm_array_task"  # its array task id
+ATTR_CHECKPOINT_EPOCH = "checkpoint_epoch"  # an interrupted attempt's last stored epoch
 #: A grid trial's value on a varied axis that is no Optuna param (``axis:network.name``).
 ATTR_AXIS_PREFIX = "axis:"
 
@@ -259,6 +264,9 @@ TRIAL_ATTRS: tuple[str, ...] = (
     ATTR_DEVICE,  # the device it ran on (the worker's pinned GPUs, or cpu)
     ATTR_THREADS,  # its worker's intra-op threads
     ATTR_RESUMED_FROM,  # the checkpoint it resumed from: run id and epoch (absent: fresh)
+    ATTR_SLURM_JOB,  # the SLURM job (array job_task) that ran it, when one did
+    ATTR_SLURM_TASK,
+    ATTR_CHECKPOINT_EPOCH,  # interrupted: the epoch of its last stored checkpoint
 )
 #: The attrs of one attempt's outcome: a retry copies the dead attempt's user attrs and must
 #: clear these, or it would inherit a result it did not produce.
@@ -270,6 +278,9 @@ OUTCOME_ATTRS: tuple[str, ...] = (
     ATTR_RESUME_EPOCH,
     ATTR_FIT_SECONDS,
     ATTR_RESUMED_FROM,
+    ATTR_SLURM_JOB,
+    ATTR_SLURM_TASK,
+    ATTR_CHECKPOINT_EPOCH,
 )
 
 #: Trial states as a results frame and the ``cops.state`` tag spell them: the names of

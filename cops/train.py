@@ -20,10 +20,12 @@ its image inputs in NHWC; ``strategy: ddp`` with ``devices: N`` trains one run o
 each rank a spawned process (so it runs inside a sweep worker, which Lightning's re-launching
 ``ddp`` would start again; a forked rank inherits the parent's OpenMP pool and crashed with
 SIGSEGV once the parent had run torch, as a worker has after its first trial). Only rank 0
-logs and writes checkpoints and panels. Test metrics are exact under DDP: each rank keeps its
-images' metrics keyed by frame, the ranks' records are gathered, the duplicates that the
-distributed sampler pads a shard with are dropped, and only then is the mean over images
-taken, so the result is the single-process one.
+logs and writes checkpoints and panels. A network that may leave parameters out of a training
+step (``DepthNetwork.may_skip_parameters``: DySPN's stochastic depth) gets DDP's search for
+unused parameters. Test metrics are exact under DDP: each rank keeps its images' metrics keyed
+by frame, the ranks' records are gathered, the duplicates that the distributed sampler pads a
+shard with are dropped, and only then is the mean over images taken, so the result is the
+single-process one.
 """
 
 from __future__ import annotations
@@ -430,15 +432,18 @@ _STRATEGIES = {
 }
 
 
-def _trainer_kwargs(cfg: TrainConfig) -> dict[str, Any]:
+def _trainer_kwargs(cfg: TrainConfig, network: DepthNetwork) -> dict[str, Any]:
     tc = cfg.trainer
+    strategy = _STRATEGIES[tc.strategy]
+    if strategy == "ddp_spawn" and network.may_skip_parameters:
+        strategy = "ddp_spawn_find_unused_parameters_true"  # e.g. DySPN's dropped blocks
     kw: dict[str, Any] = {
         "max_epochs": tc.max_epochs,
         "accelerator": tc.accelerator,
         "devices": tc.devices,
         "precision": tc.precision,
         # Spawned ranks: a sweep worker cannot be re-launched per rank as Lightning's "ddp" does.
-        "strategy": _STRATEGIES[tc.strategy],
+        "strategy": strategy,
         "gradient_clip_val": tc.gradient_clip_val,
         "log_every_n_steps": tc.log_every_n_steps,
         "check_val_every_n_epoch": tc.check_val_every_n_epoch,
@@ -529,7 +534,7 @@ def fit(
 
     with _lightning_notices_kept_out():
         trainer = pl.Trainer(
-            **_trainer_kwargs(cfg),
+            **_trainer_kwargs(cfg, module.network),
             logger=logger if logger is not None else False,
             callbacks=all_callbacks,
             enable_checkpointing=checkpoint is not None,

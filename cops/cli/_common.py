@@ -37,6 +37,7 @@ FIELD_FLAGS: dict[str, str] = {
     "split": "--split",
     "input": "--input",
     "out": "--out",
+    "study": "--study",
 }
 
 LOG_LEVELS = ("debug", "info", "warning", "error")

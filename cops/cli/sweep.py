@@ -8,7 +8,6 @@ or tracking URI exits 2 with one line and creates nothing.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -16,12 +15,10 @@ import typer
 
 from cops import schema
 from cops.cli._common import explain_missing_study, fail
+from cops.cli._options import SweepArgs, sweep_command
 
 if TYPE_CHECKING:
-    from typing_extensions import Unpack
-
-    from cops.sweep import Sweep, SweepOptions
-    from cops.sweep.cells import UserOverrides
+    from cops.sweep import Sweep
 
 __all__ = ["register"]
 
@@ -32,86 +29,6 @@ SpecArg = Annotated[
         "specs (cops-sweep specs lists them).",
         show_default=False,
     ),
-]
-DataRootOpt = Annotated[
-    list[str] | None,
-    typer.Option(
-        "--data-root",
-        envvar="COPS_DATA_ROOT",
-        help="The dataset root for every cell (DIR), or per dataset (ms2=DIR, repeatable). "
-        "Part of the study's identity: every worker must get the same.",
-        show_default=False,
-    ),
-]
-SetOpt = Annotated[
-    list[str] | None,
-    typer.Option(
-        "--set",
-        help="KEY=VALUE: a dotted override of the base config for every cell "
-        "(--set trainer.max_epochs=1; repeatable). Part of the study's identity.",
-        show_default=False,
-    ),
-]
-ProfileOpt = Annotated[
-    str | None,
-    typer.Option("--profile", "-p", help="Profile of the spec (default: paper)."),
-]
-StorageOpt = Annotated[
-    str | None,
-    typer.Option(
-        "--storage",
-        envvar="COPS_STORAGE",
-        help="Optuna storage URL (default: `sqlite:///<runs dir>/optuna.db`).",
-    ),
-]
-TrackingOpt = Annotated[
-    str | None,
-    typer.Option(
-        "--tracking-uri",
-        envvar="MLFLOW_TRACKING_URI",
-        help="MLflow tracking URI (default: `sqlite:///<runs dir>/mlflow.db`).",
-    ),
-]
-RunsDirOpt = Annotated[
-    Path | None,
-    typer.Option(
-        "--runs-dir",
-        envvar="COPS_RUNS_DIR",
-        help="Folder of databases, checkpoints and logs (default: cops-runs).",
-    ),
-]
-HeartbeatOpt = Annotated[
-    int,
-    typer.Option(
-        "--heartbeat-interval",
-        envvar="COPS_HEARTBEAT_INTERVAL",
-        min=1,
-        help="Seconds between heartbeats of a running trial.",
-    ),
-]
-GraceOpt = Annotated[
-    int,
-    typer.Option(
-        "--grace-period",
-        envvar="COPS_GRACE_PERIOD",
-        min=1,
-        help="Seconds of silence before a running trial is failed and re-queued.",
-    ),
-]
-MaxRetryOpt = Annotated[
-    int,
-    typer.Option("--max-retry", min=0, help="Re-queues of a trial whose worker died."),
-]
-ObjectiveOpt = Annotated[
-    str,
-    typer.Option(
-        "--objective",
-        help="What a trial runs: fit (train), or trivial (no training; for load tests).",
-    ),
-]
-TrialSecondsOpt = Annotated[
-    float,
-    typer.Option("--trial-seconds", min=0.0, help="trivial objective: seconds per trial."),
 ]
 GpusOpt = Annotated[
     str | None,
@@ -131,79 +48,17 @@ GpusPerTrialOpt = Annotated[
         "--set trainer.devices=K).",
     ),
 ]
+#: The options of every command that names a sweep and reads its results.
+_WHERE = ("profile", "storage", "tracking_uri", "runs_dir", "data_root", "sets")
+#: ...and of the commands that run or watch its trials.
+_WATCH = ("heartbeat_interval", "grace_period", "max_retry")
+_TRIALS = ("objective", "trial_seconds")
+_SLURM_HELP = "SLURM (--launcher slurm)"
 
 
-def _quiet_libraries() -> None:
-    """Keep Optuna's and MLflow's INFO lines ("A new study created in RDB", "Creating initial
-    MLflow database tables") out of the commands' output, which reports progress itself; their
-    warnings still show. ``MLFLOW_LOGGING_LEVEL`` set by the user wins, and workers inherit it."""
-    os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
-    import optuna
-
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-
-
-def _sweep(
-    spec: Path,
-    data_root: list[str] | None = None,
-    sets: list[str] | None = None,
-    **options: Unpack[SweepOptions],
-) -> Sweep:
-    """The spec loaded with the options the user gave; the rest keep ``Sweep``'s defaults."""
-    _quiet_libraries()
-    # deferred: the sweep service's models and SQL helpers (~150 ms) stay out of --help.
-    from cops.sweep import Sweep
-
-    given = {k: v for k, v in options.items() if v is not None}
-    user = user_overrides(data_root, sets)
-    if not user.empty:
-        given["overrides"] = user
-    return Sweep.load(spec, **given)  # type: ignore[arg-type]
-
-
-def user_overrides(data_root: list[str] | None, sets: list[str] | None) -> UserOverrides:
-    """``--data-root`` (DIR, or DATASET=DIR) and ``--set KEY=VALUE`` as ``UserOverrides``.
-
-    Roots are made absolute: a study's identity must not depend on the working directory.
-    """
-    # deferred: as in _sweep (pydantic models).
-    from cops import schema
-    from cops.config import parse_override
-    from cops.sweep.cells import UserOverrides
-
-    roots: dict[str, str] = {}
-    for text in data_root or []:
-        if not text.strip():  # COPS_DATA_ROOT= (empty) means none
-            continue
-        name, sep, rest = text.partition("=")
-        dataset, path = (name, rest) if sep and name in schema.DATASETS else ("", text)
-        if not path:
-            fail(f"--data-root: expected DIR or DATASET=DIR, got {text!r}")
-        if dataset in roots:
-            fail(f"--data-root: {dataset or 'the data root'} is given twice")
-        roots[dataset] = os.path.abspath(os.path.expanduser(path))
-    values: dict[str, object] = {}
-    for text in sets or []:
-        key, value = parse_override(text)
-        if key in values:
-            fail(f"--set: {key} is given twice")
-        if key == "data.root":
-            fail("--set: data.root is set with --data-root (DIR, or DATASET=DIR)")
-        values[key] = value
-    return UserOverrides(set=values, data_roots=roots)
-
-
-def _check_objective(name: str) -> None:
-    # deferred: as in _sweep.
-    from cops.sweep import OBJECTIVES
-
-    if name not in OBJECTIVES:
-        fail(f"--objective: unknown objective {name!r}; expected one of {sorted(OBJECTIVES)}")
-
-
+@sweep_command("profile", "data_root", "sets", spec="required", study=False)
 def validate(
-    spec: SpecArg,
-    profile: ProfileOpt = None,
+    args: SweepArgs,
     preflight: Annotated[
         bool,
         typer.Option(
@@ -212,17 +67,17 @@ def validate(
             "pseudo-depth cache, files the options name, devices (what `run` checks).",
         ),
     ] = False,
-    data_root: DataRootOpt = None,
-    sets: SetOpt = None,
 ) -> None:
     """Check a spec completely (every profile, cell and network); run and create nothing."""
-    # deferred: as in _sweep.
+    # deferred: the sweep service's models (~150 ms) stay out of --help.
     from cops.sweep import validate_spec
 
+    assert args.spec is not None
+    profile = args.options.profile
     report = validate_spec(
-        spec,
+        args.spec,
         profiles=[profile] if profile else None,
-        overrides=user_overrides(data_root, sets),
+        overrides=args.options.overrides,
         preflight=preflight,
     )
     typer.echo(str(report))
@@ -238,66 +93,146 @@ def _workers(text: str) -> int | None:
     return int(text)
 
 
+def _extra(pairs: list[str] | None) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for text in pairs or []:
+        key, sep, value = text.partition("=")
+        if not sep or not key.strip():
+            fail(f"--slurm-extra: expected KEY=VALUE (an sbatch option), got {text!r}")
+        out[key.strip().lstrip("-").replace("-", "_")] = value
+    return out
+
+
+@sweep_command(*_WHERE, *_WATCH, *_TRIALS, spec="required", study=False)
 def run(
-    spec: SpecArg,
-    profile: ProfileOpt = None,
+    args: SweepArgs,
     workers: Annotated[
         str,
         typer.Option(
             "--workers",
             "-w",
-            help="Local worker processes (0: only enqueue), or auto: one per GPU (or per "
-            "--gpus-per-trial group), one on a machine without GPUs.",
+            help="Workers (0: only enqueue): local processes, or SLURM array tasks; auto: one "
+            "per GPU (or per --gpus-per-trial group), one on a machine without GPUs.",
         ),
     ] = "1",
+    launcher: Annotated[
+        str,
+        typer.Option(
+            "--launcher",
+            help="Where the workers run: local (processes on this host) or slurm (one SLURM "
+            "job array through submitit).",
+        ),
+    ] = "local",
     gpus: GpusOpt = None,
     gpus_per_trial: GpusPerTrialOpt = 1,
     retry_failed: Annotated[
         bool, typer.Option("--retry-failed", help="Re-queue cells whose trials failed.")
     ] = False,
-    storage: StorageOpt = None,
-    tracking_uri: TrackingOpt = None,
-    runs_dir: RunsDirOpt = None,
-    heartbeat_interval: HeartbeatOpt = 30,
-    grace_period: GraceOpt = 120,
-    max_retry: MaxRetryOpt = 3,
-    objective: ObjectiveOpt = "fit",
-    trial_seconds: TrialSecondsOpt = 0.0,
     progress: Annotated[bool, typer.Option(help="Show the live progress bar.")] = True,
-    data_root: DataRootOpt = None,
-    sets: SetOpt = None,
+    wait: Annotated[
+        bool,
+        typer.Option(
+            help="slurm: watch the array until it is done (--no-wait: submit, print the job "
+            "and how to follow it, exit)."
+        ),
+    ] = True,
+    slurm_partition: Annotated[
+        str | None, typer.Option(help="sbatch --partition.", rich_help_panel=_SLURM_HELP)
+    ] = None,
+    slurm_time: Annotated[
+        str | None,
+        typer.Option(
+            help="sbatch --time (MINUTES, HH:MM:SS, D-HH:MM:SS); the checkpoint signal comes "
+            "2 minutes before it.",
+            rich_help_panel=_SLURM_HELP,
+        ),
+    ] = None,
+    slurm_gpus_per_task: Annotated[
+        int | None,
+        typer.Option(min=0, help="sbatch --gpus-per-task.", rich_help_panel=_SLURM_HELP),
+    ] = None,
+    slurm_cpus_per_task: Annotated[
+        int | None,
+        typer.Option(min=1, help="sbatch --cpus-per-task.", rich_help_panel=_SLURM_HELP),
+    ] = None,
+    slurm_mem: Annotated[
+        str | None, typer.Option(help="sbatch --mem (32G).", rich_help_panel=_SLURM_HELP)
+    ] = None,
+    slurm_account: Annotated[
+        str | None, typer.Option(help="sbatch --account.", rich_help_panel=_SLURM_HELP)
+    ] = None,
+    slurm_qos: Annotated[
+        str | None, typer.Option(help="sbatch --qos.", rich_help_panel=_SLURM_HELP)
+    ] = None,
+    slurm_extra: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="KEY=VALUE: any other sbatch option (constraint=a100; repeatable), as "
+            "submitit's additional parameters.",
+            rich_help_panel=_SLURM_HELP,
+            show_default=False,
+        ),
+    ] = None,
+    slurm_folder: Annotated[
+        Path | None,
+        typer.Option(
+            help="submitit's job files and the tasks' logs (default: <runs dir>/slurm/<study>).",
+            rich_help_panel=_SLURM_HELP,
+            show_default=False,
+        ),
+    ] = None,
 ) -> None:
     """Check what training needs, enqueue every missing cell x seed, then run them in local
-    worker processes. Exits 1 when a trial of this run failed, and says why."""
-    # deferred: as in _sweep.
+    worker processes or a SLURM job array. Exits 1 when a trial of this run failed, and says
+    why; 130 on Ctrl-C, after saying which trials were re-queued."""
+    # deferred: as in SweepArgs.load.
     from cops.sweep import run_sweep
+    from cops.sweep.coordinator import SweepDetached, SweepInterrupted
     from cops.sweep.devices import parse_gpus
 
-    _check_objective(objective)
+    if launcher not in ("local", "slurm"):
+        fail(f"--launcher: expected local or slurm, got {launcher!r}")
     count = _workers(workers)
+    slurm = None
+    if launcher == "slurm":
+        from cops.sweep.slurm import SlurmSettings, parse_minutes
+
+        if slurm_time is not None:
+            parse_minutes(slurm_time)  # a bad --slurm-time before anything is enqueued
+        slurm = SlurmSettings(
+            partition=slurm_partition,
+            time=slurm_time,
+            gpus_per_task=slurm_gpus_per_task,
+            cpus_per_task=slurm_cpus_per_task,
+            mem=slurm_mem,
+            account=slurm_account,
+            qos=slurm_qos,
+            extra=_extra(slurm_extra),
+            folder=slurm_folder,
+        )
+        count = 1 if count is None else count
     gpu_ids = parse_gpus(gpus) if gpus is not None else None
-    sweep = _sweep(
-        spec,
-        data_root,
-        sets,
-        profile=profile,
-        storage=storage,
-        tracking_uri=tracking_uri,
-        runs_dir=runs_dir,
-        heartbeat_interval=heartbeat_interval,
-        grace_period=grace_period,
-        max_retry=max_retry,
-    )
-    result = run_sweep(
-        sweep,
-        workers=count,
-        gpus=gpu_ids,
-        gpus_per_trial=gpus_per_trial,
-        retry_failed=retry_failed,
-        objective=objective,
-        options={"seconds": trial_seconds},
-        show_progress=progress,
-    )
+    sweep = args.load()
+    try:
+        result = run_sweep(
+            sweep,
+            workers=count,
+            gpus=gpu_ids,
+            gpus_per_trial=gpus_per_trial,
+            retry_failed=retry_failed,
+            show_progress=progress,
+            slurm=slurm,
+            wait=wait,
+        )
+    except SweepInterrupted as stop:
+        for requeued in stop.requeued:
+            typer.echo(f"{requeued}; rerun the same command", err=True)
+        typer.echo(f"interrupted: {sweep.name}", err=True)
+        raise typer.Exit(130) from None
+    except SweepDetached as stop:
+        typer.echo(f"stopped watching; SLURM array job {stop.job_id} runs on", err=True)
+        typer.echo(f"follow it: squeue -j {stop.job_id}; cops-sweep status --study {sweep.name}")
+        raise typer.Exit(130) from None
     for report in result.reconciled:
         _echo_reconcile(report)
     e = result.enqueued
@@ -305,10 +240,15 @@ def run(
         f"{sweep.name}: enqueued {e.added}, re-queued {e.retried}"
         + (f", cancelled {e.stale_cancelled} stale" if e.stale_cancelled else "")
     )
+    if result.slurm_job is not None and not wait:
+        typer.echo(f"submitted SLURM array job {result.slurm_job} ({count} tasks)")
+        typer.echo(f"follow it: squeue -j {result.slurm_job}")
+        typer.echo(f"status:    cops-sweep status --study {sweep.name}")
+        return
     _print_status(sweep)
     if count != 0 and result.progress.finished:
         _publish_table(sweep)
-        if objective == "fit":  # the trivial objective trains no model
+        if sweep.options.objective == "fit":  # the trivial objective trains no model
             _register_models(sweep)
     if e.failed_left:
         typer.echo(f"{e.failed_left} cell(s) failed earlier; re-queue them with --retry-failed")
@@ -333,25 +273,15 @@ def _echo_failures(result: object) -> None:
             typer.echo(f"a worker exited with code {code}; see {log}", err=True)
 
 
+@sweep_command(*_WHERE, *_WATCH, *_TRIALS)
 def worker(
-    spec: SpecArg,
-    profile: ProfileOpt = None,
+    args: SweepArgs,
     forever: Annotated[
         bool, typer.Option("--forever", help="Keep polling for new trials instead of exiting.")
     ] = False,
     poll_interval: Annotated[
         float, typer.Option("--poll-interval", min=0.1, help="Seconds between polls when idle.")
     ] = 2.0,
-    storage: StorageOpt = None,
-    tracking_uri: TrackingOpt = None,
-    runs_dir: RunsDirOpt = None,
-    heartbeat_interval: HeartbeatOpt = 30,
-    grace_period: GraceOpt = 120,
-    max_retry: MaxRetryOpt = 3,
-    objective: ObjectiveOpt = "fit",
-    trial_seconds: TrialSecondsOpt = 0.0,
-    data_root: DataRootOpt = None,
-    sets: SetOpt = None,
     gpu: Annotated[
         str | None,
         typer.Option(
@@ -373,35 +303,22 @@ def worker(
         ),
     ] = None,
 ) -> None:
-    """Run WAITING trials of a sweep until none is left (or forever); join from any host."""
-    # deferred: as in _sweep.
-    from cops.sweep import OBJECTIVES, run_worker
+    """Run WAITING trials of a sweep until none is left (or forever); join from any host.
+
+    `cops-sweep worker --study NAME` needs only the storage (`--storage` or `COPS_STORAGE`):
+    the study records its spec, profile and options. With neither a spec nor `--study` the
+    worker joins the storage's only unfinished study.
+    """
+    # deferred: as in SweepArgs.load.
+    from cops.sweep import run_worker
     from cops.sweep.devices import parse_gpus, pin_gpus
 
-    _check_objective(objective)
     if gpu is not None:
         pin_gpus(parse_gpus(gpu, option="--gpu"))
-    sweep = _sweep(
-        spec,
-        data_root,
-        sets,
-        profile=profile,
-        storage=storage,
-        tracking_uri=tracking_uri,
-        runs_dir=runs_dir,
-        heartbeat_interval=heartbeat_interval,
-        grace_period=grace_period,
-        max_retry=max_retry,
-    )
+    sweep = args.load()
     # Each trial's start and outcome are log lines (timestamped, on stderr): a worker's log.
     report = run_worker(
-        sweep,
-        objective=OBJECTIVES[objective],
-        options={"seconds": trial_seconds},
-        forever=forever,
-        poll_interval=poll_interval,
-        threads=threads,
-        size_threads=True,
+        sweep, forever=forever, poll_interval=poll_interval, threads=threads, size_threads=True
     )
     typer.echo(
         f"worker done: {len(report.outcomes)} trial(s), {report.count('COMPLETE')} complete, "
@@ -411,15 +328,24 @@ def worker(
 
 def demo(
     workers: Annotated[int, typer.Option("--workers", "-w", min=1, help="Local workers.")] = 2,
-    runs_dir: RunsDirOpt = None,
+    runs_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--runs-dir",
+            envvar="COPS_RUNS_DIR",
+            help="Folder of databases, checkpoints and logs (default: cops-runs).",
+        ),
+    ] = None,
 ) -> None:
     """The main job (`make demo`): the synthetic ablation_contr sweep, then its table."""
-    # deferred: as in _sweep.
+    # deferred: as in SweepArgs.load.
     from cops.sweep import run_sweep
+    from cops.sweep.options import SweepOptions
 
     spec = Path("ablation_contr")  # ./sweeps/ablation_contr.yaml, else the shipped one
-    sweep = _sweep(spec, profile="synthetic", runs_dir=runs_dir)
-    result = run_sweep(sweep, workers=workers, objective="fit")
+    options = SweepOptions(profile="synthetic", runs_dir=runs_dir)
+    sweep = SweepArgs(spec=spec, study=None, options=options, given=frozenset()).load()
+    result = run_sweep(sweep, workers=workers)
     _print_status(sweep)
     if result.progress.finished:
         _publish_table(sweep)
@@ -436,72 +362,40 @@ def demo(
         raise typer.Exit(1)
 
 
-def status(
-    spec: SpecArg,
-    profile: ProfileOpt = None,
-    storage: StorageOpt = None,
-    tracking_uri: TrackingOpt = None,
-    runs_dir: RunsDirOpt = None,
-    data_root: DataRootOpt = None,
-    sets: SetOpt = None,
-) -> None:
-    """Show a sweep's progress: trials per state, each cell's seeds and objective, and why
-    the failed ones failed.
+@sweep_command(*_WHERE)
+def status(args: SweepArgs) -> None:
+    """Show a sweep's progress: trials per state, each cell's seeds and objective, why the
+    failed ones failed, and which were interrupted and re-queued.
 
     First ends the MLflow runs whose trials are over (``cops-sweep reconcile`` without
     failing stale trials: a reader does not judge heartbeats).
     """
-    # deferred: as in _sweep.
+    # deferred: as in SweepArgs.load.
     from cops.sweep.reconcile import reconcile as reconcile_sweep
 
-    sweep = _sweep(
-        spec,
-        data_root,
-        sets,
-        profile=profile,
-        storage=storage,
-        tracking_uri=tracking_uri,
-        runs_dir=runs_dir,
-    )
+    sweep = args.load(unfinished=False)
     if sweep.study() is None:
         explain_missing_study(sweep)  # not "0 done" where the results are elsewhere
     _echo_reconcile(reconcile_sweep(sweep, reap=False))
     _print_status(sweep)
 
 
+@sweep_command(*_WHERE, "heartbeat_interval", "grace_period")
 def reconcile(
-    spec: SpecArg,
-    profile: ProfileOpt = None,
-    storage: StorageOpt = None,
-    tracking_uri: TrackingOpt = None,
-    runs_dir: RunsDirOpt = None,
-    heartbeat_interval: HeartbeatOpt = 30,
-    grace_period: GraceOpt = 120,
+    args: SweepArgs,
     reap: Annotated[
         bool,
         typer.Option(help="Fail and re-queue trials whose heartbeat is older than the grace."),
     ] = True,
-    data_root: DataRootOpt = None,
-    sets: SetOpt = None,
 ) -> None:
     """Make MLflow agree with Optuna after crashes: end the runs of dead or finished trials.
 
     Safe at any time, from any host; `run` and `status` call it too.
     """
-    # deferred: as in _sweep.
+    # deferred: as in SweepArgs.load.
     from cops.sweep.reconcile import reconcile as reconcile_sweep
 
-    sweep = _sweep(
-        spec,
-        data_root,
-        sets,
-        profile=profile,
-        storage=storage,
-        tracking_uri=tracking_uri,
-        runs_dir=runs_dir,
-        heartbeat_interval=heartbeat_interval,
-        grace_period=grace_period,
-    )
+    sweep = args.load(unfinished=False)
     report = reconcile_sweep(sweep, reap=reap)
     typer.echo(str(report))
     if report.unreachable:
@@ -518,7 +412,8 @@ def _echo_reconcile(report: object) -> None:
         typer.echo(str(report), err=report.unreachable)
 
 
-def studies(storage: StorageOpt = None) -> None:
+@sweep_command("storage", spec="none", study=False)
+def studies(args: SweepArgs) -> None:
     """List the studies in a storage with their trials per state."""
     from rich.console import Console
     from rich.table import Table
@@ -526,7 +421,7 @@ def studies(storage: StorageOpt = None) -> None:
     # deferred: as in _sweep.
     from cops.sweep import list_studies
 
-    found = list_studies(storage)
+    found = list_studies(args.options.storage)
     if not found:
         typer.echo("no studies")
         return
@@ -611,10 +506,9 @@ def _print_status(sweep: Sweep) -> None:
         )
 
 
+@sweep_command("storage", "tracking_uri", "runs_dir", spec="none", study=False)
 def ui(
-    storage: StorageOpt = None,
-    tracking_uri: TrackingOpt = None,
-    runs_dir: RunsDirOpt = None,
+    args: SweepArgs,
     host: Annotated[
         str, typer.Option(help="Address both UIs listen on (neither has a login).")
     ] = "127.0.0.1",
@@ -635,11 +529,12 @@ def ui(
     from cops.sweep.tracking import default_tracking_uri
     from cops.sweep.ui import interrupt_on_sigterm, start_uis, stop, wait_ready, watch
 
-    folder = runs_dir or default_runs_dir()
+    opts = args.options
+    folder = opts.runs_dir or default_runs_dir()
     interrupt_on_sigterm()
     uis = start_uis(
-        storage=storage or default_storage_url(folder),
-        tracking_uri=tracking_uri or default_tracking_uri(folder),
+        storage=opts.storage or default_storage_url(folder),
+        tracking_uri=opts.tracking_uri or default_tracking_uri(folder),
         log_dir=folder / "logs",
         host=host,
         mlflow_port=mlflow_port,

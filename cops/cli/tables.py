@@ -13,16 +13,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from cops.cli._common import explain_missing_study, fail
-from cops.cli.sweep import (
-    DataRootOpt,
-    ProfileOpt,
-    RunsDirOpt,
-    SetOpt,
-    SpecArg,
-    StorageOpt,
-    TrackingOpt,
-    user_overrides,
-)
+from cops.cli._options import SweepArgs, sweep_command
 
 if TYPE_CHECKING:
     from cops.sweep import Sweep
@@ -40,38 +31,24 @@ LogOpt = Annotated[
 ]
 
 
-def _load(
-    spec: Path,
-    profile: str | None,
-    storage: str | None,
-    tracking_uri: str | None,
-    runs_dir: Path | None,
-    source: str,
-    data_root: list[str] | None = None,
-    sets: list[str] | None = None,
-) -> Sweep:
+_WHERE = ("profile", "storage", "tracking_uri", "runs_dir", "data_root", "sets")
+
+
+def _load(args: SweepArgs, source: str) -> Sweep:
     # deferred: the sweep service's models and SQL helpers (~150 ms) stay out of --help.
-    from cops.sweep import Sweep
     from cops.tables.sources import SOURCES
 
     if source not in SOURCES:
         fail(f"--source: unknown source {source!r}; expected one of {list(SOURCES)}")
-    sweep = Sweep.load(
-        spec,
-        profile=profile,
-        storage=storage,
-        tracking_uri=tracking_uri,
-        runs_dir=runs_dir,
-        overrides=user_overrides(data_root, sets),
-    )
+    sweep = args.load(unfinished=False)
     if sweep.study() is None:
         explain_missing_study(sweep)  # not an empty table where the results are elsewhere
     return sweep
 
 
+@sweep_command(*_WHERE)
 def table(
-    spec: SpecArg,
-    profile: ProfileOpt = None,
+    args: SweepArgs,
     fmt: Annotated[
         str, typer.Option("--format", "-f", help="markdown, latex or csv.")
     ] = "markdown",
@@ -83,11 +60,6 @@ def table(
         bool, typer.Option("--compare-paper", help="Show the paper's value beside each of ours.")
     ] = False,
     log: LogOpt = False,
-    storage: StorageOpt = None,
-    tracking_uri: TrackingOpt = None,
-    runs_dir: RunsDirOpt = None,
-    data_root: DataRootOpt = None,
-    sets: SetOpt = None,
 ) -> None:
     """Render a sweep's table from its tracked runs, in the layout of its table: block."""
     # deferred: as in _load.
@@ -96,7 +68,7 @@ def table(
 
     if fmt not in FORMATS:
         fail(f"--format: unknown format {fmt!r}; expected one of {list(FORMATS)}")
-    sweep = _load(spec, profile, storage, tracking_uri, runs_dir, source, data_root, sets)
+    sweep = _load(args, source)
     result = sweep_table(sweep, source=source, compare_paper=compare_paper)
     text = result.render(fmt)
     if out is None:
@@ -109,24 +81,19 @@ def table(
         typer.echo(f"logged {len(done.files)} file(s) on run {done.parent_run_id}", err=True)
 
 
+@sweep_command(*_WHERE)
 def plot(
-    spec: SpecArg,
+    args: SweepArgs,
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the PNGs.")],
-    profile: ProfileOpt = None,
     source: SourceOpt = "mlflow",
     log: LogOpt = False,
-    storage: StorageOpt = None,
-    tracking_uri: TrackingOpt = None,
-    runs_dir: RunsDirOpt = None,
-    data_root: DataRootOpt = None,
-    sets: SetOpt = None,
 ) -> None:
     """Draw the plots of a sweep's table: block (metric vs swept key, per-condition bars)."""
     # deferred: as in _load.
     from cops.sweep.publish import log_on_parent, sweep_table
     from cops.tables.plots import plot_table
 
-    sweep = _load(spec, profile, storage, tracking_uri, runs_dir, source, data_root, sets)
+    sweep = _load(args, source)
     paths = plot_table(sweep_table(sweep, source=source), out)
     for path in paths:
         typer.echo(str(path))

@@ -22,6 +22,7 @@ marker file that makes a different spec at the same root an error).
 from __future__ import annotations
 
 import json
+import logging
 import os
 import secrets
 import shutil
@@ -61,6 +62,8 @@ __all__ = [
     "ensure_synthetic",
     "write_synthetic",
 ]
+
+log = logging.getLogger(__name__)
 
 #: Bumped whenever the generator's output changes; part of the marker.
 SYNTH_VERSION = 2
@@ -549,6 +552,17 @@ def _ensure(root: Path, spec: SynthSpec) -> bool:
                     f"{root}: exists and is not a synthetic set (no {MARKER}); "
                     "point data.root elsewhere or empty it"
                 )
+        # One line, so that a worker that writes a dataset (a relative data.root it did not
+        # expect, another host's folder) says so and where.
+        log.info(
+            "synthesizing %d %s frames (%dx%d, seed %d) into %s",
+            spec.frames,
+            spec.preset,
+            spec.size[0],
+            spec.size[1],
+            spec.seed,
+            root.resolve(),
+        )
         write_synthetic(
             root, preset=spec.preset, frames=spec.frames, size=spec.size, seed=spec.seed
         )

@@ -78,6 +78,9 @@ class DepthNetwork(nn.Module):
     #: Whether the official test code averages in a left-right flipped pass (GuideNet's
     #: ``tta: true``); ``cops.networks.predict_depth(flip=None)`` follows it.
     official_test_flip: ClassVar[bool] = False
+    #: Whether a training forward may leave some parameters out of the graph (DySPN's dropped
+    #: stochastic-depth blocks); DDP training then looks for unused parameters every step.
+    may_skip_parameters: bool = False
     #: What ``network.options.pretrained`` loaded (``cops.networks.pretrained``), else None.
     pretrained_report: PretrainedReport | None = None
 

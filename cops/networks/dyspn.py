@@ -25,8 +25,10 @@ neighbour outside the image adds nothing to R, A or G.
 Backbone blocks: ``SEStoDepthBlock`` (a torchvision BasicBlock with a squeeze-excitation of
 reduction 4 on the residual branch) with survival probability decaying linearly from 1.0 at
 the first block to 0.5 at the last (``se_resnet34_StoDepth_lineardecay``). In training the
-residual branch of a block is kept or dropped for the whole batch, as officially; in
-evaluation it is scaled by its survival probability, so eval is deterministic.
+residual branch of a block is kept or dropped for the whole batch, and a dropped branch is
+not computed, as officially (its BatchNorm statistics do not move and its parameters get no
+gradient, so an optimiser leaves them alone); in evaluation it is scaled by its survival
+probability, so eval is deterministic.
 
 Activations: ReLU everywhere outside the ResNet blocks (stems, ``conv6``, decoder, the head's
 first conv), as the official ``DySPN/common.py`` (its LeakyReLU(0.2) line is commented out);
@@ -36,11 +38,11 @@ ImageNet weights: the official default loads torchvision's ResNet-34 into the SE
 ``strict=False``; ``pretrained`` names that file locally (``cops.networks.pretrained``):
 ``layer1``-``layer4`` are copied, the squeeze-excitation layers keep their initialisation.
 
-Differences from the official code: the residual branch is always computed and multiplied by
-the 0/1 draw (the official skips it; the result is the same, but every parameter stays in the
-autograd graph and no host sync is needed); without ``pretrained`` the encoder starts from
-scratch; the head's channel order is the official one (48 affinities, 4T attention,
-confidence, initial depth).
+Differences from the official code: without ``pretrained`` the encoder starts from scratch.
+The head's channel order is the official one (48 affinities, 4T attention, confidence,
+initial depth). Since a dropped block leaves parameters out of the graph, ``DySPN`` sets
+``may_skip_parameters`` and DDP training looks for unused parameters (the official
+``ddp_find_unused_parameters_true``).
 
 Guidance feature for COPS: ``gd_fd1``, the head's 64-channel (paper size) full-resolution
 feature. The output is the last iteration's depth after replacement, unclamped (official).
@@ -196,8 +198,11 @@ class DySPNPropagation(nn.Module):
 class SEStoDepthBlock(nn.Module):
     """BasicBlock + squeeze-excitation (reduction 4) with stochastic depth.
 
-    Training: ``relu(keep * se(residual(x)) + shortcut(x))`` with one keep ~ Bernoulli(survival)
-    per forward (per batch, as officially). Evaluation: ``keep`` is replaced by ``survival``.
+    Training: one draw keep ~ Bernoulli(survival) per forward (per batch, as officially); a kept
+    block returns ``relu(se(residual(x)) + shortcut(x))``, a dropped one ``relu(shortcut(x))``
+    without running the residual branch, so its BatchNorm statistics stay as they are and its
+    parameters get no gradient (``.grad`` stays None; the shortcut's projection, if any, still
+    runs, as officially). Evaluation: ``relu(survival * se(residual(x)) + shortcut(x))``.
     """
 
     def __init__(
@@ -226,13 +231,13 @@ class SEStoDepthBlock(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         identity = x if self.downsample is None else self.downsample(x)
+        # The draw is on the CPU generator: a Python bool, no device synchronisation.
+        if self.training and self.survival < 1.0 and float(torch.rand(())) >= self.survival:
+            return torch.relu(identity)  # dropped: the branch is not run (official)
         out = self.bn2(self.conv2(self.relu(self.bn1(self.conv1(x)))))  # (B, C, H, W)
         out = out * self.se(out)[:, :, None, None]  # channel attention (B, C, 1, 1)
         if not self.training:
             out = self.survival * out
-        elif self.survival < 1.0:
-            keep = (torch.rand((), device=x.device) < self.survival).to(out.dtype)
-            out = keep * out
         return self.relu(out + identity)
 
 
@@ -286,6 +291,7 @@ class DySPN(DepthNetwork):
         self.gd_head = DecoderHead(c0, c0, N_AFF + 4 * prop_time + 2, leaky=None)
         self.prop = DySPNPropagation(prop_time)
         self.guidance_channels = c0
+        self.may_skip_parameters = survival < 1.0  # a dropped block's branch is not run
 
     def _forward(self, image: Tensor, sparse: Tensor, K: Tensor | None) -> NetOutput:
         feats = self.backbone(image, sparse)

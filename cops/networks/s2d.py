@@ -25,14 +25,19 @@ pixel gets a gradient.
 Other differences from the official code: the decoder crops its extra rows/columns at every
 skip (NLSPN's ``_concat``) instead of requiring H and W divisible by 16; the stems are
 concatenated (image, depth) where the official has (depth, image), a permutation of fe1's
-channels. ``pretrained`` (off by default, as the official ``--pretrained``) copies a local
-torchvision / timm ResNet's ``layer1``-``layer4``, as the official code does.
+channels that layer1's identity shortcuts carry on into fe2, so an official checkpoint loads
+only through ``from_official_state_dict``. ``pretrained`` (off by default, as the official
+``--pretrained``) copies a local torchvision / timm ResNet's ``layer1``-``layer4``, as the
+official code does.
 
 Guidance feature for COPS: ``cat(convt1, conv1)``, 128 channels at full resolution (paper
 size), the input of the final 1x1 conv.
 """
 
 from __future__ import annotations
+
+import re
+from collections.abc import Mapping
 
 import torch
 from torch import Tensor, nn
@@ -46,7 +51,7 @@ from cops.networks.nlspn_backbone import (
 )
 from cops.networks.pretrained import apply_pretrained
 
-__all__ = ["INIT_STD", "OUTPUT_SCALE", "S2D", "build_s2d"]
+__all__ = ["INIT_STD", "OUTPUT_SCALE", "S2D", "build_s2d", "from_official_state_dict"]
 
 #: The official fixed output factor (see the module docstring): raw output x 100 = metres.
 OUTPUT_SCALE = 100.0
@@ -110,3 +115,83 @@ def build_s2d(
     net = S2D(layers=backbone_layers(backbone, size), widths=BACKBONE_WIDTHS[size])
     apply_pretrained(net, "s2d", pretrained)
     return net
+
+
+#: Official ``DepthCompletionNet`` module -> ours (the ResNet stages keep torchvision's names).
+_OFFICIAL_PREFIXES: dict[str, str] = {
+    "conv1_d.": "backbone.stem_dep.",
+    "conv1_img.": "backbone.stem_rgb.",
+    "conv2.": "backbone.layer1.",
+    "conv3.": "backbone.layer2.",
+    "conv4.": "backbone.layer3.",
+    "conv5.": "backbone.layer4.",
+    "conv6.": "backbone.conv6.",
+    "convt5.": "backbone.dec5.",
+    "convt4.": "backbone.dec4.",
+    "convt3.": "backbone.dec3.",
+    "convt2.": "backbone.dec2.",
+    "convt1.": "convt1.",
+    "convtf.0.": "convtf.",
+}
+
+
+def from_official_state_dict(state: Mapping[str, Tensor]) -> dict[str, Tensor]:
+    """An official ``DepthCompletionNet`` (``rgbd``, ResNet-18/34) state dict in our names.
+
+    ``state`` is what the official training script saves under ``"model"`` (DataParallel's
+    ``module.`` prefix is dropped if present). Load the result with
+    ``S2D.load_state_dict(..., strict=True)`` into an S2D of the same widths and blocks: its
+    training-mode output is then the official training-mode ``100 y`` (evaluation differs only
+    in the floor, module docstring).
+
+    Besides the renaming, our fe1 = cat(image stem, depth stem) holds the official
+    cat(depth stem, image stem) in another channel order, and layer1's identity shortcuts add
+    fe1 to every block's output, so the same order runs through layer1 into fe2. Every tensor
+    on that path is permuted, and nothing else:
+
+    - inputs from fe1: each layer1 block's ``conv1`` (the stream entering it is in our order)
+      and the fe1 half of ``convtf``;
+    - outputs onto the stream: each layer1 block's ``conv2`` and ``bn2`` (weight, bias,
+      running statistics), so that the residual sum stays in our order;
+    - inputs from fe2: layer2's first ``conv1`` and ``downsample.0``, and the fe2 half of
+      ``convt1`` (a transposed conv: its input channels are dim 0).
+
+    The stems, layer1's ``bn1``, layer2 onwards and the decoder are copied as they are.
+
+    Raises:
+        ValueError: a key outside the official ``rgbd`` network, or no depth/image stem.
+    """
+    state = {k.removeprefix("module."): v for k, v in state.items()}
+    if "conv1_d.0.weight" not in state or "conv1_img.0.weight" not in state:
+        raise ValueError("not an official rgbd DepthCompletionNet: no conv1_d / conv1_img stem")
+    dep = state["conv1_d.0.weight"].shape[0]  # official fe1 = cat(depth dep ch, image c0 - dep)
+    c0 = dep + state["conv1_img.0.weight"].shape[0]
+    # Our fe1 channel i is the official channel perm[i]: the image channels, then the depth ones.
+    perm = torch.cat((torch.arange(dep, c0), torch.arange(dep)))
+    out: dict[str, Tensor] = {}
+    for key, value in state.items():
+        prefix = next((p for p in _OFFICIAL_PREFIXES if key.startswith(p)), None)
+        if prefix is None:
+            raise ValueError(f"{key!r} is not a parameter of the official rgbd DepthCompletionNet")
+        ours = _OFFICIAL_PREFIXES[prefix] + key.removeprefix(prefix)
+        out[ours] = _to_our_channel_order(ours, value, perm, c0)
+    return out
+
+
+def _to_our_channel_order(key: str, value: Tensor, perm: Tensor, c0: int) -> Tensor:
+    # See from_official_state_dict: which tensors sit on the fe1 -> layer1 -> fe2 path.
+    if value.dim() == 0:  # BatchNorm's num_batches_tracked
+        return value
+    half = torch.cat((torch.arange(c0), c0 + perm))  # (other c0 channels, then fe1 / fe2)
+    if re.fullmatch(r"backbone\.layer1\.\d+\.conv1\.weight", key) or key in (
+        "backbone.layer2.0.conv1.weight",
+        "backbone.layer2.0.downsample.0.weight",
+    ):
+        return value[:, perm]
+    if re.fullmatch(r"backbone\.layer1\.\d+\.(conv2\.weight|bn2\.\w+)", key):
+        return value[perm]
+    if key == "convtf.weight":
+        return value[:, half]
+    if key == "convt1.0.weight":
+        return value[half]
+    return value

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 from cops import schema
 from cops.errors import SpecError
+from cops.sweep.storage import write_record
 
 if TYPE_CHECKING:
     import optuna
@@ -131,6 +132,7 @@ def open_study(
         with warnings.catch_warnings():  # experimental since Optuna 3.2, unchanged since
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
             study.set_metric_names([sweep.spec.objective.metric])
+    write_record(study, sweep.record())  # what a worker joining by name alone needs
     write_note(study, study_note(sweep))
     return study
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from cops import schema
-from cops.sweep.storage import open_storage, storage_exists, study_storage_id
+from cops.sweep.storage import has_record, open_storage, storage_exists, study_storage_id
 from cops.tables.sources import optuna_rows, results_frame
 
 if TYPE_CHECKING:
@@ -44,10 +44,17 @@ class StudyInfo:
     profile: str | None
     spec_hash: str | None
     counts: Mapping[str, int] = field(default_factory=dict)
+    #: Whether it carries a sweep record, so that a worker can join it by name alone.
+    recorded: bool = False
 
     @property
     def n_trials(self) -> int:
         return sum(self.counts.values())
+
+    @property
+    def unfinished(self) -> bool:
+        """Trials WAITING or RUNNING: a worker that joins has something to do or wait on."""
+        return bool(self.counts.get("WAITING") or self.counts.get("RUNNING"))
 
 
 def _trials(sweep: Sweep) -> list[optuna.trial.FrozenTrial]:
@@ -134,6 +141,7 @@ def list_studies(url: str) -> list[StudyInfo]:
                 profile=frozen.user_attrs.get(schema.STUDY_PROFILE),
                 spec_hash=frozen.user_attrs.get(schema.STUDY_SPEC_HASH),
                 counts=_counts(trials),
+                recorded=has_record(frozen),
             )
         )
     return sorted(out, key=lambda s: s.name)

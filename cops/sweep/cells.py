@@ -158,18 +158,15 @@ class UserOverrides:
         """A short hash of the overrides: the suffix of the study's name (``+3fa2c1d0``)."""
         return json_hash(self.to_json(), length=8)
 
-    def set_args(self) -> list[str]:
-        """Each ``--set`` as its ``KEY=VALUE`` argument (the value as compact JSON, which the
-        CLI parses back as YAML)."""
-        return [f"{k}={json.dumps(v, separators=(',', ':'))}" for k, v in self.set.items()]
-
     def describe(self) -> str:
         """``--data-root /d/MS2 --set trainer.max_epochs=1``: as they would be typed in a shell."""
         parts = [
             f"--data-root {shlex.quote(root if not ds else f'{ds}={root}')}"
             for ds, root in self.data_roots.items()
         ]
-        parts += [f"--set {shlex.quote(arg)}" for arg in self.set_args()]
+        # Each value as compact JSON, which the CLI parses back as YAML.
+        compact = {k: json.dumps(v, separators=(",", ":")) for k, v in self.set.items()}
+        parts += [f"--set {shlex.quote(f'{k}={v}')}" for k, v in compact.items()]
         return " ".join(parts) or "no overrides"
 
 

@@ -232,6 +232,11 @@ class CheckpointSync:
         if exc_type is not None:  # stopped (a signal, an error, the pruner): what it reached
             self.sync()
 
+    @property
+    def last_epoch(self) -> int | None:
+        """The epoch of the latest checkpoint this sync stored, or None."""
+        return self._epochs[-1] if self._epochs else None
+
     def _loop(self) -> None:
         while not self._stop.wait(self.interval):
             self.sync()

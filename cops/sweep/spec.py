@@ -71,6 +71,7 @@ __all__ = [
     "available_specs",
     "load_spec",
     "parse_spec",
+    "parse_spec_text",
     "resolve_spec_path",
     "spec_folders",
     "spec_hash",
@@ -467,11 +468,16 @@ def load_spec(path: str | Path) -> SweepSpec:
         text = path.read_text()
     except OSError as exc:
         raise SpecError(f"cannot read ({exc.strerror or exc})", source=str(path)) from None
+    return parse_spec_text(text, source=str(path))
+
+
+def parse_spec_text(text: str, *, source: str = "spec") -> SweepSpec:
+    """Validate a spec's YAML text (a file's, or the one a study recorded)."""
     try:
         raw = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise SpecError(f"not valid YAML ({exc})", source=str(path)) from None
-    return parse_spec(raw, source=str(path))
+        raise SpecError(f"not valid YAML ({exc})", source=source) from None
+    return parse_spec(raw, source=source)
 
 
 #: Where a spec named without a path is looked for, in order: the working directory's

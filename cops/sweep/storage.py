@@ -46,6 +46,13 @@ from cops import schema
 from cops._util import file_lock, mask_url, sqlite_path
 from cops.errors import StorageError
 from cops.sweep._faults import fault_point
+from cops.sweep.options import (
+    DEFAULT_GRACE_PERIOD,
+    DEFAULT_HEARTBEAT_INTERVAL,
+    DEFAULT_MAX_RETRY,
+    RECORD_KEY,
+    StudyRecord,
+)
 
 if TYPE_CHECKING:
     import optuna
@@ -74,14 +81,6 @@ __all__ = [
 T = TypeVar("T")
 
 log = logging.getLogger(__name__)
-
-#: Seconds between heartbeats of a running trial, and before a silent one is failed and
-#: re-queued. The grace period must outlast anything that starves the heartbeat thread (a
-#: long checkpoint write, a data load holding the GIL).
-DEFAULT_HEARTBEAT_INTERVAL = 30
-DEFAULT_GRACE_PERIOD = 120
-#: Re-queues of one trial after its worker died (heartbeat stale), before it stays FAIL.
-DEFAULT_MAX_RETRY = 3
 
 _SQLITE_TIMEOUT_S = 60.0
 _CONNECT_TIMEOUT_S = 10  # libpq waits forever for an unreachable host by default
@@ -553,3 +552,32 @@ def cancel_if_duplicate(study: optuna.Study, trial_id: int) -> str | None:
                 storage.set_trial_state_values(trial_id, state=TrialState.FAIL)
                 return why
     return None
+
+
+def write_record(study: optuna.Study, record: StudyRecord) -> None:
+    """Store the sweep's record on ``study`` (a study system attr), unless it is unchanged."""
+    storage, study_id = study._storage, study._study_id
+    value = record.to_json()
+    if storage.get_study_system_attrs(study_id).get(RECORD_KEY) != value:
+        storage.set_study_system_attr(study_id, RECORD_KEY, value)
+
+
+def read_record(storage: optuna.storages.BaseStorage, name: str) -> StudyRecord | None:
+    """The record of study ``name`` (None: a study enqueued before cops recorded one);
+    ``StorageError`` when there is no such study or the record cannot be read."""
+    try:
+        study_id = storage.get_study_id_from_name(name)
+    except KeyError:
+        raise StorageError(f"no study {name!r} in this storage", field="study") from None
+    value = storage.get_study_system_attrs(study_id).get(RECORD_KEY)
+    if value is None:
+        return None
+    try:
+        return StudyRecord.from_json(value, study=name)
+    except (TypeError, ValueError) as exc:
+        raise StorageError(str(exc), field="study") from None
+
+
+def has_record(study: FrozenStudy) -> bool:
+    """Whether a study summary from ``get_all_studies`` carries a sweep record."""
+    return RECORD_KEY in study.system_attrs

@@ -16,11 +16,14 @@ workers join. Queries read the study only; they never create a database, a study
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal, TypedDict
+from typing import TYPE_CHECKING, Any, Literal
 
 from cops import schema
+from cops._util import mask_url, sqlite_path
 from cops.config import TrainConfig, flatten
 from cops.errors import ConfigError, SpecError, StorageError
 from cops.schema import ATTR_CELL, ATTR_LABEL, CellRef
@@ -38,23 +41,22 @@ from cops.sweep.cells import (
     resolve_overrides,
 )
 from cops.sweep.models import registry_name
+from cops.sweep.options import StudyRecord, SweepOptions, recordable_uri
 from cops.sweep.publish import sweep_table
 from cops.sweep.spec import (
     DEFAULT_PROFILE,
     ChoiceParam,
     SweepSpec,
-    load_spec,
+    parse_spec_text,
     resolve_spec_path,
     spec_hash,
 )
 from cops.sweep.storage import (
-    DEFAULT_GRACE_PERIOD,
-    DEFAULT_HEARTBEAT_INTERVAL,
-    DEFAULT_MAX_RETRY,
     check_storage_url,
     default_runs_dir,
     default_storage_url,
     open_storage,
+    read_record,
     storage_exists,
 )
 from cops.sweep.tracking import check_tracking_uri, default_tracking_uri
@@ -63,7 +65,6 @@ from cops.tables.spec import TableSpec
 if TYPE_CHECKING:
     import optuna
     import pandas as pd
-    from typing_extensions import Unpack
 
     from cops.tables import Table
 
@@ -74,65 +75,63 @@ __all__ = [
     "Sweep",
     "SweepOptions",
     "TrialSetup",
+    "dump_spec",
     "list_studies",
+    "read_study_record",
 ]
-
-
-class SweepOptions(TypedDict, total=False):
-    """Where a sweep lives and how its trials are watched; each has a default (``Sweep``)."""
-
-    profile: str | None
-    storage: str | None
-    tracking_uri: str | None
-    runs_dir: str | Path | None
-    heartbeat_interval: int | None
-    grace_period: int | None
-    max_retry: int | None
-    overrides: UserOverrides | None
 
 
 class Sweep:
     """A sweep spec under one profile, bound to a storage and a tracking URI.
 
-    Build it with ``Sweep.load(path, **options)`` (or ``Sweep(spec, **options)``);
-    construction validates the spec and resolves every cell, and touches no storage.
+    Build it with ``Sweep.load(path, **options)``, ``Sweep(spec, **options)`` or, for a
+    study that was enqueued already, ``Sweep.from_study(name)``; construction validates the
+    spec and resolves every cell, and touches no storage.
 
-    Options (``SweepOptions``):
-        profile: the spec's profile (default ``paper``).
-        storage: Optuna storage URL; default ``$COPS_STORAGE`` or
-            ``sqlite:///<runs dir>/optuna.db``.
-        tracking_uri: MLflow tracking URI; default ``$MLFLOW_TRACKING_URI`` or
-            ``sqlite:///<runs dir>/mlflow.db``.
-        runs_dir: databases, checkpoints, logs and tables; default ``$COPS_RUNS_DIR`` or
-            ``cops-runs``.
-        heartbeat_interval, grace_period: seconds between a running trial's heartbeats, and of
-            silence before it is failed and re-queued; None = no heartbeat.
-        max_retry: re-queues of a trial whose worker died, before it stays FAIL.
-        overrides: the user's ``--set`` and ``--data-root`` for every cell
-            (``cops.sweep.cells.UserOverrides``). They are part of the study's identity: with
-            any, the study is ``<spec>@<profile>+<hash>``, so that two data roots never share a
-            study, and every worker must be started with the same ones.
+    ``options`` are the fields of ``SweepOptions`` (profile, storage, tracking_uri, runs_dir,
+    heartbeat_interval, grace_period, max_retry, objective, trial_seconds, overrides), given
+    as one ``SweepOptions`` or as keywords; their defaults are ``SweepOptions``'s. The user's
+    ``overrides`` (``--set``, ``--data-root``) are part of the study's identity: with any,
+    the study is ``<spec>@<profile>+<hash>``, so that two data roots never share a study.
     """
 
     def __init__(
-        self, spec: SweepSpec, *, path: Path | None = None, **options: Unpack[SweepOptions]
+        self,
+        spec: SweepSpec,
+        *,
+        path: Path | None = None,
+        text: str | None = None,
+        options: SweepOptions | None = None,
+        **changes: Any,
     ) -> None:
+        opts = options or SweepOptions()
+        if changes:
+            if changes.get("overrides", opts.overrides) is None:
+                changes["overrides"] = NO_OVERRIDES
+            opts = replace(opts, **changes)  # TypeError names an unknown option
+        if opts.runs_dir is not None and not isinstance(opts.runs_dir, Path):
+            opts = replace(opts, runs_dir=Path(opts.runs_dir))
+        self.options = opts
         self.spec = spec
         self.path = path
+        #: The spec's text as the study records it (a file's own text, comments kept).
+        self.spec_text = text if text is not None else dump_spec(spec)
         self.source = str(path) if path is not None else spec.name
-        self.profile = options.get("profile") or DEFAULT_PROFILE
-        self.user = options.get("overrides") or NO_OVERRIDES
+        self.profile = opts.profile or DEFAULT_PROFILE
+        self.user = opts.overrides
         self.base_name = spec.study_name(self.profile)  # raises on an unknown profile
         self.name = self.base_name if self.user.empty else f"{self.base_name}+{self.user.key()}"
         check_user_overrides(spec, self.user, source=self.source)
         self.seeds = spec.seeds_for(self.profile)
-        runs_dir = options.get("runs_dir")
-        self.runs_dir = Path(runs_dir) if runs_dir is not None else default_runs_dir()
-        self.storage_url = options.get("storage") or default_storage_url(self.runs_dir)
-        self.tracking_uri = options.get("tracking_uri") or default_tracking_uri(self.runs_dir)
-        self.heartbeat_interval = options.get("heartbeat_interval", DEFAULT_HEARTBEAT_INTERVAL)
-        self.grace_period = options.get("grace_period", DEFAULT_GRACE_PERIOD)
-        self.max_retry = options.get("max_retry", DEFAULT_MAX_RETRY)
+        self.runs_dir = opts.runs_dir if opts.runs_dir is not None else default_runs_dir()
+        self.storage_url = opts.storage or default_storage_url(self.runs_dir)
+        self.tracking_uri = opts.tracking_uri or default_tracking_uri(self.runs_dir)
+        self.heartbeat_interval = opts.heartbeat_interval
+        self.grace_period = opts.grace_period
+        self.max_retry = opts.max_retry
+        #: Where relative paths of the configs (``data.root``) are resolved when a trial
+        #: runs: the folder the sweep was enqueued from (``StudyRecord.workdir``).
+        self.workdir = Path.cwd()
         self.spec_hash = spec_hash(spec)
         self._cells: list[Cell] = []
         if spec.mode == "grid":
@@ -151,14 +150,94 @@ class Sweep:
         self._study: optuna.Study | None = None
 
     @classmethod
-    def load(cls, spec_path: str | Path, **options: Unpack[SweepOptions]) -> Sweep:
+    def load(cls, spec_path: str | Path, **options: Any) -> Sweep:
         """Read, validate and resolve a spec under ``options["profile"]``.
 
         ``spec_path`` is a file, or a spec's name (``ablation_contr``), looked up in the working
         directory's ``sweeps/`` and then among the specs shipped with ``cops``.
         """
         path = resolve_spec_path(spec_path)
-        return cls(load_spec(path), path=path, **options)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise SpecError(f"cannot read ({exc.strerror or exc})", source=str(path)) from None
+        return cls(parse_spec_text(text, source=str(path)), path=path, text=text, **options)
+
+    @classmethod
+    def from_study(
+        cls,
+        name: str,
+        *,
+        storage: str | None = None,
+        tracking_uri: str | None = None,
+        runs_dir: str | Path | None = None,
+    ) -> Sweep:
+        """The sweep that study ``name`` was enqueued as, rebuilt from its record alone: the
+        same spec (same hash), profile, overrides, watch settings and objective; no spec
+        file is read.
+
+        ``storage`` defaults as ``SweepOptions.storage`` does. The tracking URI is
+        ``tracking_uri``, else ``$MLFLOW_TRACKING_URI``, else the study's (recorded without
+        credentials). ``StorageError`` when there is no such study, or it has no record (it
+        was enqueued by an older cops: give its spec file instead).
+        """
+        folder = Path(runs_dir) if runs_dir is not None else default_runs_dir()
+        url = storage or default_storage_url(folder)
+        record = read_study_record(url, name)
+        where = f"study {name}"
+        spec = parse_spec_text(record.spec_text, source=where)
+        tracking = tracking_uri or os.environ.get("MLFLOW_TRACKING_URI") or record.tracking_uri
+        sweep = cls(
+            spec,
+            text=record.spec_text,
+            options=SweepOptions(
+                profile=record.profile,
+                storage=url,
+                tracking_uri=tracking,
+                runs_dir=folder,
+                heartbeat_interval=record.heartbeat_interval,
+                grace_period=record.grace_period,
+                max_retry=record.max_retry,
+                objective=record.objective,
+                trial_seconds=record.trial_seconds,
+                overrides=record.overrides,
+            ),
+        )
+        sweep.source = f"{spec.name} ({where})"
+        sweep.workdir = Path(record.workdir)
+        if sweep.spec_hash != record.spec_hash or sweep.name != name:
+            raise StorageError(
+                f"{where}: its record rebuilds as {sweep.name} with spec hash "
+                f"{sweep.spec_hash}, not {record.spec_hash}: the study was written by "
+                "another version of cops; give its spec file instead",
+                field="study",
+            )
+        return sweep
+
+    def with_options(self, **changes: Any) -> Sweep:
+        """This sweep with some ``SweepOptions`` changed (a new ``Sweep``)."""
+        other = Sweep(
+            self.spec, path=self.path, text=self.spec_text, options=replace(self.options, **changes)
+        )
+        other.source, other.workdir = self.source, self.workdir
+        return other
+
+    def record(self) -> StudyRecord:
+        """What the study records of this sweep at enqueue, for ``from_study``."""
+        return StudyRecord(
+            spec_text=self.spec_text,
+            spec_hash=self.spec_hash,
+            profile=self.profile,
+            workdir=str(self.workdir.resolve()),
+            set=dict(self.user.set),
+            data_roots=dict(self.user.data_roots),
+            heartbeat_interval=self.heartbeat_interval,
+            grace_period=self.grace_period,
+            max_retry=self.max_retry,
+            objective=self.options.objective,
+            trial_seconds=self.options.trial_seconds,
+            tracking_uri=recordable_uri(absolute_sqlite(self.tracking_uri)),
+        )
 
     # -- the spec side -------------------------------------------------------------------------
 
@@ -387,6 +466,43 @@ class Sweep:
         beside each of ours. Raises ``ConfigError`` when the spec has no ``table:`` block.
         """
         return sweep_table(self, source=source, compare_paper=compare_paper)
+
+
+def dump_spec(spec: SweepSpec) -> str:
+    """A spec's YAML text, for a spec built in code (``Sweep(spec)``) that has no file: it
+    parses back to the same spec (the same ``spec_hash``)."""
+    import yaml
+
+    return yaml.safe_dump(spec.model_dump(mode="json"), sort_keys=False)
+
+
+def absolute_sqlite(url: str) -> str:
+    """A ``sqlite:///relative/path`` URL made absolute against the working directory (a
+    recorded URL must not depend on the folder a worker starts in); others unchanged."""
+    path = sqlite_path(url)
+    if path is None or path.is_absolute():
+        return url
+    return f"sqlite:///{path.resolve()}"
+
+
+def read_study_record(storage: str, name: str) -> StudyRecord:
+    """The record of study ``name`` in ``storage``; ``StorageError`` naming the study when it
+    is missing or was enqueued without one."""
+    if not storage_exists(storage):
+        raise StorageError(f"{mask_url(storage)}: no such database", field="storage")
+    rdb = open_storage(storage, heartbeat_interval=None, grace_period=None, max_retry=None)
+    try:
+        record = read_record(rdb, name)
+    finally:
+        rdb.engine.dispose()
+    if record is None:
+        raise StorageError(
+            f"study {name} has no sweep record (enqueued by an older cops): give its spec "
+            "file instead (cops-sweep worker SPEC --profile ...), or enqueue it again with "
+            "cops-sweep run",
+            field="study",
+        )
+    return record
 
 
 def list_studies(storage: str | None = None) -> list[StudyInfo]:

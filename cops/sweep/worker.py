@@ -37,28 +37,31 @@ import time
 import traceback
 import warnings
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any
 
 from cops import schema
 from cops._util import mask_url
-from cops.config import flatten
+from cops.config import TrainConfig, flatten
 from cops.errors import StorageError
 from cops.sweep._faults import fault_point
 from cops.sweep.cells import run_name, run_name_leads, trial_hash
 from cops.sweep.checkpoints import (
     CheckpointSync,
+    Resumed,
     prepare_resume,
     remove_local_resume,
     remove_uploads,
 )
 from cops.sweep.devices import HostSlot, apply_threads, choose_threads, device_label, usable_cpus
-from cops.sweep.objectives import Objective, TrialContext, fit_objective
+from cops.sweep.objectives import OBJECTIVES, Objective, TrialContext
 from cops.sweep.storage import (
     cancel_if_duplicate,
     heartbeat_storage,
     is_transient,
+    read_record,
     register_host,
     requeue,
     retry_transient,
@@ -192,18 +195,54 @@ class _Stop:
             self.armed = False
 
 
+#: The signals that stop a worker once its trial is recorded and re-queued: Ctrl-C, and the
+#: SIGTERM of ``kill``, Kubernetes, ``scancel`` and SLURM's ``--signal=TERM@<s>``.
+STOP_SIGNALS: tuple[signal.Signals, ...] = (signal.SIGTERM, signal.SIGINT)
+
+
 @contextlib.contextmanager
-def _stop_on_signals() -> Iterator[_Stop]:
+def _stop_on_signals(signals: tuple[signal.Signals, ...] = STOP_SIGNALS) -> Iterator[_Stop]:
     stop = _Stop()
     if threading.current_thread() is not threading.main_thread():
         yield stop  # signals are delivered to the main thread only
         return
-    previous = {s: signal.signal(s, stop.handler) for s in (signal.SIGTERM, signal.SIGINT)}
+    previous = {s: signal.signal(s, stop.handler) for s in signals}
     try:
         yield stop
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+
+
+_SLURM_TAGS = {
+    schema.ATTR_SLURM_JOB: schema.TAG_SLURM_JOB,
+    schema.ATTR_SLURM_TASK: schema.TAG_SLURM_TASK,
+}
+
+
+def slurm_ids() -> dict[str, str]:
+    """The SLURM job (``<array job>_<task>`` in an array) and array task this process runs
+    in, as trial attrs; {} outside SLURM."""
+    env = os.environ
+    array, task = env.get("SLURM_ARRAY_JOB_ID"), env.get("SLURM_ARRAY_TASK_ID")
+    if array and task:
+        return {schema.ATTR_SLURM_JOB: f"{array}_{task}", schema.ATTR_SLURM_TASK: task}
+    job = env.get("SLURM_JOB_ID")
+    return {schema.ATTR_SLURM_JOB: job} if job else {}
+
+
+def absolute_paths(cfg: TrainConfig, base: Path) -> TrainConfig:
+    """``cfg`` with a relative ``data.root`` (and ``data.pseudo_dir``) joined to ``base``:
+    the folder the sweep was enqueued from, not whichever one a worker started in."""
+    data = cfg.data
+    update: dict[str, Any] = {}
+    if not data.root.is_absolute():
+        update["root"] = base / data.root
+    if data.pseudo_dir is not None and not data.pseudo_dir.is_absolute():
+        update["pseudo_dir"] = base / data.pseudo_dir
+    if not update:
+        return cfg
+    return cfg.model_copy(update={"data": data.model_copy(update=update)})
 
 
 def _one_line(exc: BaseException) -> str:
@@ -218,7 +257,7 @@ def _finite(value: Any) -> bool:
 def run_worker(
     sweep: Sweep,
     *,
-    objective: Objective = fit_objective,
+    objective: Objective | None = None,
     options: Mapping[str, Any] | None = None,
     forever: bool = False,
     poll_interval: float = 2.0,
@@ -226,22 +265,56 @@ def run_worker(
     on_outcome: Callable[[TrialOutcome], None] | None = None,
     threads: int | None = None,
     size_threads: bool = False,
+    stop_signals: tuple[signal.Signals, ...] = STOP_SIGNALS,
 ) -> WorkerReport:
     """Run trials of ``sweep`` until none is WAITING or RUNNING (``forever``: keep polling).
 
     A trial RUNNING in another worker may still come back (its worker may die and the trial
-    be re-queued once its heartbeat is stale), so the worker waits for those too. ``options``
-    go to the objective (``TrialContext.options``). Raises ``SpecError`` when the study does
-    not exist (enqueue it with ``cops-sweep run SPEC --workers 0``) and ``KeyboardInterrupt``
-    after a signal.
+    be re-queued once its heartbeat is stale), so the worker waits for those too.
+    ``objective`` defaults to the sweep's (``SweepOptions.objective``) and ``options`` (what
+    the objective gets in ``TrialContext.options``) to its trial seconds. Raises
+    ``StorageError`` when the study does not exist (enqueue it first) and
+    ``KeyboardInterrupt`` after one of ``stop_signals``, once the trial is recorded.
 
     ``threads`` fixes the intra-op threads (``--threads``); ``size_threads`` (what
     ``cops-sweep worker`` passes) sizes them before each trial from the cores this worker may
     use and the workers on its host (``cops.sweep.devices``), unless ``OMP_NUM_THREADS`` is
     set. Neither: the calling process's threads are left as they are.
     """
-    import optuna
+    study = _join(sweep)
+    tracker = Tracker(sweep.tracking_uri, study=sweep.name, profile=sweep.profile)
+    tracker.ensure_study(description=sweep.spec.description)
+    run = functools.partial(
+        _run_trial,
+        sweep,
+        study,
+        tracker=tracker,
+        objective=objective or OBJECTIVES[sweep.options.objective],
+        options=options if options is not None else {"seconds": sweep.options.trial_seconds},
+    )
+    report = WorkerReport(outcomes=[])
+    with _stop_on_signals(stop_signals) as stop, HostSlot():  # counted by the host's workers
+        try:
+            while max_trials is None or len(report.outcomes) < max_trials:
+                trial_id = _next_trial(study, stop, forever=forever, poll_interval=poll_interval)
+                if trial_id is None:
+                    break
+                if trial_id < 0:
+                    continue  # idle: polled again
+                if size_threads or threads is not None:
+                    _size_threads(threads)
+                outcome = run(trial_id, stop=stop)
+                report.outcomes.append(outcome)
+                if on_outcome is not None:
+                    on_outcome(outcome)
+        except Interrupted as exc:
+            raise KeyboardInterrupt(str(exc)) from None
+    return report
 
+
+def _join(sweep: Sweep) -> optuna.Study:
+    """Open the sweep's study as a worker: it must exist; the host is registered, and the
+    study's record gives the folder relative paths resolve against."""
     # A worker may start while the database is cut or restarting: its start retries too.
     study = retry_transient(sweep.study, what="worker start")
     if study is None:
@@ -260,252 +333,326 @@ def run_worker(
             sweep.source,
             sweep.name,
         )
+    record = retry_transient(
+        lambda: read_record(study_storage(study), sweep.name), what="worker start"
+    )
+    if record is not None:
+        sweep.workdir = Path(record.workdir)
     log.info("worker %s on %s", sweep.name, mask_url(sweep.storage_url))
-    tracker = Tracker(sweep.tracking_uri, study=sweep.name, profile=sweep.profile)
-    tracker.ensure_study(description=sweep.spec.description)
-    report = WorkerReport(outcomes=[])
-    with _stop_on_signals() as stop, HostSlot():  # counted by its host's other workers
-        try:
-            while max_trials is None or len(report.outcomes) < max_trials:
-                stop.check()
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-                    retry_transient(
-                        lambda: optuna.storages.fail_stale_trials(study), what="reap stale"
-                    )
-                trial_id = claim_next(study)
-                if trial_id is None:
-                    running = retry_transient(
-                        lambda: study.get_trials(
-                            deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)
-                        ),
-                        what="poll",
-                    )
-                    if not forever and not running:
-                        break
-                    with stop.interruptible():
-                        time.sleep(poll_interval)
-                    continue
-                if size_threads or threads is not None:
-                    _size_threads(threads)
-                outcome = _run_trial(
-                    sweep, study, trial_id, tracker, objective, options or {}, stop
-                )
-                report.outcomes.append(outcome)
-                if on_outcome is not None:
-                    on_outcome(outcome)
-        except Interrupted as exc:
-            raise KeyboardInterrupt(str(exc)) from None
-    return report
+    return study
+
+
+def _next_trial(
+    study: optuna.Study, stop: _Stop, *, forever: bool, poll_interval: float
+) -> int | None:
+    """Claim the next trial: its id; -1 after an idle poll (trials run elsewhere, or
+    ``forever``); None when nothing is WAITING or RUNNING any more."""
+    import optuna
+
+    stop.check()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        retry_transient(lambda: optuna.storages.fail_stale_trials(study), what="reap stale")
+    trial_id = claim_next(study)
+    if trial_id is not None:
+        return trial_id
+    running = retry_transient(
+        lambda: study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)),
+        what="poll",
+    )
+    if not forever and not running:
+        return None
+    with stop.interruptible():
+        time.sleep(poll_interval)
+    return -1
+
+
+@dataclass
+class _Attempt:
+    """One claimed trial as it goes through the steps of ``_run_trial``."""
+
+    sweep: Sweep
+    study: optuna.Study
+    trial_id: int
+    tracker: Tracker
+    number: int = -1
+    started: float = field(default_factory=time.perf_counter)
+    trial: optuna.Trial | None = None
+    setup: TrialSetup | None = None
+    resumed: Resumed | None = None
+    run_id: str | None = None
+    sync: CheckpointSync | None = None
+    metrics: dict[str, float] = field(default_factory=dict)
+    value: float | None = None
+    state: str = "FAIL"
+    error: str | None = None  # FAIL: the one-line error; PRUNED: the pruner's note
+    trace: str | None = None
+    fit_seconds: float = 0.0
+    interrupted: BaseException | None = None
+    lost_connection: bool = False
+    cancelled: bool = False
+
+    @property
+    def ckpt_dir(self) -> Path:
+        assert self.setup is not None
+        return self.sweep.ckpt_dir(self.setup.cell_id, self.setup.seed)
+
+    def failed(self, exc: BaseException) -> None:
+        """What an exception out of the trial's steps means for its outcome."""
+        import optuna
+
+        if isinstance(exc, _Duplicate):  # already FAIL'ed, with the reason, by the check
+            self.error, self.cancelled = str(exc), True
+        elif isinstance(exc, optuna.TrialPruned):
+            self.state, self.error = "PRUNED", str(exc) or "pruned"
+        elif isinstance(exc, KeyboardInterrupt | SystemExit | Interrupted):
+            self.interrupted, self.error = exc, f"interrupted ({_one_line(exc)})"
+        else:
+            self.error, self.trace = _one_line(exc), traceback.format_exc()
+            self.lost_connection = is_transient(exc)
 
 
 def _run_trial(
     sweep: Sweep,
     study: optuna.Study,
     trial_id: int,
+    *,
     tracker: Tracker,
     objective: Objective,
     options: Mapping[str, Any],
     stop: _Stop,
 ) -> TrialOutcome:
+    """Claim checks, set-up, resume, train; then record, finish the run and report. An
+    interrupted trial is recorded and re-queued before ``Interrupted`` is raised again."""
+    a = _Attempt(sweep, study, trial_id, tracker)
+    with _Heartbeat(heartbeat_storage(study), trial_id, sweep.heartbeat_interval):
+        try:
+            _check_claim(a)
+            _set_up(a)
+            _start_run(a)
+            _train(a, objective, options, stop)
+        except (KeyboardInterrupt, SystemExit, Interrupted, Exception) as exc:
+            a.failed(exc)
+    recorded = _record_outcome(a)
+    _finish_run(a, recorded)
+    outcome = _report(a, recorded)
+    if a.interrupted is not None:
+        raise Interrupted(str(a.interrupted))
+    return outcome
+
+
+def _check_claim(a: _Attempt) -> None:
+    """A retried trial ends its dead attempt's run; a copy of a cell x seed that is done or
+    running elsewhere is cancelled (``_Duplicate``)."""
+    storage = study_storage(a.study)
+    frozen = retry_transient(lambda: storage.get_trial(a.trial_id), what="claim")
+    a.number = frozen.number
+    _reconcile_retry(frozen, a.tracker, storage, a.trial_id)
+    if not a.sweep.is_search:
+        duplicate = retry_transient(
+            lambda: cancel_if_duplicate(a.study, a.trial_id), what=f"trial {a.number}"
+        )
+        if duplicate is not None:
+            raise _Duplicate(duplicate)
+
+
+def _set_up(a: _Attempt) -> None:
+    """The trial's cell, seed and config (relative paths resolved against the folder the
+    sweep was enqueued from), and where it resumes: the local ``last.ckpt`` if sound, else
+    the latest one an earlier attempt uploaded."""
     import optuna
+
+    a.sweep.reseed_sampler(a.study, a.number)
+    a.trial = optuna.Trial(a.study, a.trial_id)
+    setup = a.sweep.setup_trial(a.trial)
+    a.setup = replace(setup, config=absolute_paths(setup.config, a.sweep.workdir))
+    a.resumed = prepare_resume(
+        a.tracker, cell=setup.cell_id, seed=setup.seed, ckpt_dir=a.ckpt_dir, number=a.number
+    )
+
+
+def _start_run(a: _Attempt) -> None:
+    """The trial's MLflow run, and the attrs that say where and how it runs."""
+    sweep, setup, resumed = a.sweep, a.setup, a.resumed
+    assert setup is not None and a.trial is not None
+    resume = None if resumed is None else resumed.epoch
+    slurm = slurm_ids()
+    attrs: dict[str, Any] = {
+        schema.ATTR_GIT_SHA: git_sha(),
+        schema.ATTR_WORKER: f"{socket.gethostname()}:{os.getpid()}",
+        schema.ATTR_DEVICE: device_label(),
+        schema.ATTR_THREADS: _threads_now(),
+        **slurm,
+    }
+    if resumed is not None:
+        attrs[schema.ATTR_RESUME_EPOCH] = resumed.epoch
+        attrs[schema.ATTR_RESUMED_FROM] = resumed.attr()
+    if sweep.is_search:
+        attrs.update(
+            {
+                schema.ATTR_STUDY: sweep.name,
+                schema.ATTR_PROFILE: sweep.profile,
+                schema.ATTR_CELL: setup.cell_id,
+                schema.ATTR_LABEL: setup.label,
+                schema.ATTR_SEED: setup.seed,
+                schema.ATTR_CONFIG_HASH: trial_hash(setup.config),
+                schema.ATTR_PARAMS: {**setup.overrides, "seed": setup.seed},
+            }
+        )
+    log.info(
+        "trial %d %r seed %d: started%s",
+        a.number,
+        setup.label,
+        setup.seed,
+        "" if resume is None else f" (resuming at epoch {resume})",
+    )
+    # A grid's name leads with what tells the cell apart, as publishing keeps it.
+    leads = {} if sweep.is_search else run_name_leads([c.label for c in sweep.cells()])
+    a.run_id = a.tracker.start_trial(
+        run_name=run_name(setup.label, setup.seed, a.number, lead=leads.get(setup.label, "")),
+        tags={
+            schema.TAG_CELL: setup.cell_id,
+            schema.TAG_LABEL: setup.label,
+            schema.TAG_SEED: setup.seed,
+            schema.TAG_TRIAL: a.number,
+            schema.TAG_CONFIG_HASH: trial_hash(setup.config),
+            schema.TAG_DEVICE: device_label(),
+            **_resume_tags(resumed),
+            **{_SLURM_TAGS[k]: v for k, v in slurm.items()},
+        },
+        params=flatten(setup.config),
+    )
+    attrs[schema.ATTR_RUN_ID] = a.run_id
+    for key, v in attrs.items():
+        set_attr = functools.partial(a.trial.set_user_attr, key, v)
+        retry_transient(set_attr, what=f"trial {a.number}")
+
+
+def _resume_tags(resumed: Resumed | None) -> dict[str, Any]:
+    if resumed is None:
+        return {}
+    return {
+        schema.TAG_RESUME_EPOCH: resumed.epoch,
+        schema.TAG_RESUMED_FROM_RUN: resumed.run_id or "local",
+        schema.TAG_RESUMED_FROM_EPOCH: resumed.epoch,
+    }
+
+
+def _train(a: _Attempt, objective: Objective, options: Mapping[str, Any], stop: _Stop) -> None:
+    """Run the objective with its checkpoints synced to the run; COMPLETE with the spec's
+    objective metric as the value."""
+    setup, sweep = a.setup, a.sweep
+    assert setup is not None and a.run_id is not None and a.trial is not None
+    ctx = TrialContext(
+        study=sweep.name,
+        profile=sweep.profile,
+        number=a.number,
+        label=setup.label,
+        cell_id=setup.cell_id,
+        seed=setup.seed,
+        config=setup.config,
+        ckpt_dir=a.ckpt_dir,
+        run_id=a.run_id,
+        tracking_uri=a.tracker.uri,
+        resume_epoch=None if a.resumed is None else a.resumed.epoch,
+        monitor=sweep.monitor,
+        options=options,
+        trial=a.trial,
+    )
+    t0 = time.perf_counter()
+    try:
+        with CheckpointSync(a.tracker, a.run_id, a.ckpt_dir) as a.sync, stop.interruptible():
+            result = objective(ctx)
+    finally:
+        a.fit_seconds = time.perf_counter() - t0
+    a.metrics = {k: float(v) for k, v in result.items() if _finite(v)}
+    key = sweep.spec.objective.metric
+    if key not in a.metrics:
+        raise KeyError(
+            f"objective metric {key!r} missing or not finite in the trial's metrics "
+            f"(got {sorted(result)[:8]})"
+        )
+    a.value, a.state = a.metrics[key], "COMPLETE"
+
+
+def _record_outcome(a: _Attempt) -> bool:
+    """Store the outcome in Optuna (the truth) and re-queue what must run again: an
+    interrupted trial always, one that lost its connection up to ``max_retry`` times.
+    Whether this worker's record stands (False: another declared the trial stale)."""
     from optuna.trial import TrialState
 
-    storage = study_storage(study)
-    started = time.perf_counter()
-    with _Heartbeat(heartbeat_storage(study), trial_id, sweep.heartbeat_interval):
-        frozen = retry_transient(lambda: storage.get_trial(trial_id), what="claim")
-        number = frozen.number
-        setup: TrialSetup | None = None
-        run_id: str | None = None
-        metrics: dict[str, float] = {}
-        error: str | None = None  # FAIL: the one-line error; PRUNED: the pruner's note
-        trace: str | None = None
-        state = TrialState.FAIL
-        value: float | None = None
-        fit_seconds = 0.0
-        interrupted: BaseException | None = None
-        lost_connection = False
-        cancelled = False
-        sync: CheckpointSync | None = None
-        try:
-            _reconcile_retry(frozen, tracker, storage, trial_id)
-            if not sweep.is_search:  # a copy of a cell x seed done or running elsewhere
-                duplicate = retry_transient(
-                    lambda: cancel_if_duplicate(study, trial_id), what=f"trial {number}"
-                )
-                if duplicate is not None:
-                    raise _Duplicate(duplicate)
-            sweep.reseed_sampler(study, number)
-            trial = optuna.Trial(study, trial_id)
-            setup = sweep.setup_trial(trial)
-            ckpt_dir = sweep.ckpt_dir(setup.cell_id, setup.seed)
-            # The local last.ckpt if sound, else the latest one uploaded by an earlier attempt.
-            resumed = prepare_resume(
-                tracker, cell=setup.cell_id, seed=setup.seed, ckpt_dir=ckpt_dir, number=number
-            )
-            resume = None if resumed is None else resumed.epoch
-            attrs: dict[str, Any] = {
-                schema.ATTR_GIT_SHA: git_sha(),
-                schema.ATTR_WORKER: f"{socket.gethostname()}:{os.getpid()}",
-                schema.ATTR_DEVICE: device_label(),
-                schema.ATTR_THREADS: _threads_now(),
-            }
-            if resumed is not None:
-                attrs[schema.ATTR_RESUME_EPOCH] = resumed.epoch
-                attrs[schema.ATTR_RESUMED_FROM] = resumed.attr()
-            if sweep.is_search:
-                attrs.update(
-                    {
-                        schema.ATTR_STUDY: sweep.name,
-                        schema.ATTR_PROFILE: sweep.profile,
-                        schema.ATTR_CELL: setup.cell_id,
-                        schema.ATTR_LABEL: setup.label,
-                        schema.ATTR_SEED: setup.seed,
-                        schema.ATTR_CONFIG_HASH: trial_hash(setup.config),
-                        schema.ATTR_PARAMS: {**setup.overrides, "seed": setup.seed},
-                    }
-                )
-            log.info(
-                "trial %d %r seed %d: started%s",
-                number,
-                setup.label,
-                setup.seed,
-                "" if resume is None else f" (resuming at epoch {resume})",
-            )
-            run_id = tracker.start_trial(
-                # A grid's name leads with what tells the cell apart, as publishing keeps it.
-                run_name=run_name(
-                    setup.label,
-                    setup.seed,
-                    number,
-                    lead=""
-                    if sweep.is_search
-                    else run_name_leads([c.label for c in sweep.cells()]).get(setup.label, ""),
-                ),
-                tags={
-                    schema.TAG_CELL: setup.cell_id,
-                    schema.TAG_LABEL: setup.label,
-                    schema.TAG_SEED: setup.seed,
-                    schema.TAG_TRIAL: number,
-                    schema.TAG_CONFIG_HASH: trial_hash(setup.config),
-                    schema.TAG_DEVICE: device_label(),
-                    **({} if resume is None else {schema.TAG_RESUME_EPOCH: resume}),
-                    **(
-                        {}
-                        if resumed is None
-                        else {
-                            schema.TAG_RESUMED_FROM_RUN: resumed.run_id or "local",
-                            schema.TAG_RESUMED_FROM_EPOCH: resumed.epoch,
-                        }
-                    ),
-                },
-                params=flatten(setup.config),
-            )
-            attrs[schema.ATTR_RUN_ID] = run_id
-            for key, v in attrs.items():
-                retry_transient(
-                    functools.partial(trial.set_user_attr, key, v), what=f"trial {number}"
-                )
-            ctx = TrialContext(
-                study=sweep.name,
-                profile=sweep.profile,
-                number=number,
-                label=setup.label,
-                cell_id=setup.cell_id,
-                seed=setup.seed,
-                config=setup.config,
-                ckpt_dir=ckpt_dir,
-                run_id=run_id,
-                tracking_uri=tracker.uri,
-                resume_epoch=resume,
-                monitor=sweep.monitor,
-                options=options,
-                trial=trial,
-            )
-            t0 = time.perf_counter()
-            try:
-                with CheckpointSync(tracker, run_id, ckpt_dir) as sync, stop.interruptible():
-                    result = objective(ctx)
-            finally:
-                fit_seconds = time.perf_counter() - t0
-            metrics = {k: float(v) for k, v in result.items() if _finite(v)}
-            key = sweep.spec.objective.metric
-            if key not in metrics:
-                raise KeyError(
-                    f"objective metric {key!r} missing or not finite in the trial's metrics "
-                    f"(got {sorted(result)[:8]})"
-                )
-            value = metrics[key]
-            state = TrialState.COMPLETE
-        except _Duplicate as exc:  # already FAIL'ed, with the reason, by cancel_if_duplicate
-            state, error, cancelled = TrialState.FAIL, str(exc), True
-        except optuna.TrialPruned as exc:
-            state, error = TrialState.PRUNED, str(exc) or "pruned"
-        except (KeyboardInterrupt, SystemExit, Interrupted) as exc:
-            interrupted = exc
-            state, error = TrialState.FAIL, f"interrupted ({_one_line(exc)})"
-        except Exception as exc:
-            state, error, trace = TrialState.FAIL, _one_line(exc), traceback.format_exc()
-            lost_connection = is_transient(exc)
-    seconds = time.perf_counter() - started
     final: dict[str, Any] = {
-        **schema.metric_attrs(metrics),
-        schema.ATTR_FIT_SECONDS: round(fit_seconds, 3),
+        **schema.metric_attrs(a.metrics),
+        schema.ATTR_FIT_SECONDS: round(a.fit_seconds, 3),
     }
-    if state == TrialState.FAIL:
-        final[schema.ATTR_ERROR] = error
-    elif state == TrialState.PRUNED:
-        final[schema.ATTR_PRUNED] = error
-    recorded = cancelled or _record(study, trial_id, state, value, final)
-    if recorded and interrupted is not None:
-        _requeue(study, trial_id)
-    elif recorded and lost_connection:
-        _requeue(study, trial_id, max_retry=sweep.max_retry)
-    finished = recorded and not cancelled and state in (TrialState.COMPLETE, TrialState.PRUNED)
-    if finished and setup is not None:  # never retried now: its resume state is dead weight
-        remove_local_resume(sweep.ckpt_dir(setup.cell_id, setup.seed))
-    if run_id is not None and setup is not None:
-        try:
-            tracker.finish_trial(
-                run_id,
-                state=state.name if recorded else "FAIL",
-                status="KILLED" if interrupted is not None else None,
-                metrics=metrics,
-                artifacts=sweep.ckpt_dir(setup.cell_id, setup.seed),
-                error=error if state == TrialState.FAIL else None,
-                traceback_text=trace,
-                tags={schema.TAG_FIT_SECONDS: f"{fit_seconds:.3f}"},
-            )
-            if recorded and state != TrialState.FAIL and sync is not None and sync.uploaded:
-                remove_uploads(tracker, run_id)  # its best.ckpt is the result now
-        except Exception as exc:  # tracking is best effort; the Optuna record is the truth
-            log.warning("trial %d: MLflow: %s", number, _one_line(exc))
+    if a.state == "FAIL":
+        final[schema.ATTR_ERROR] = a.error
+    elif a.state == "PRUNED":
+        final[schema.ATTR_PRUNED] = a.error
+    if a.interrupted is not None:
+        stored = a.sync.last_epoch if a.sync is not None else None
+        epoch = stored if stored is not None else (a.resumed.epoch if a.resumed else None)
+        if epoch is not None:
+            final[schema.ATTR_CHECKPOINT_EPOCH] = epoch
+    state = TrialState[a.state]
+    recorded = a.cancelled or _record(a.study, a.trial_id, state, a.value, final)
+    if recorded and a.interrupted is not None:
+        _requeue(a.study, a.trial_id)
+    elif recorded and a.lost_connection:
+        _requeue(a.study, a.trial_id, max_retry=a.sweep.max_retry)
+    finished = recorded and not a.cancelled and a.state in ("COMPLETE", "PRUNED")
+    if finished and a.setup is not None:  # never retried now: its resume state is dead weight
+        remove_local_resume(a.ckpt_dir)
+    return recorded
+
+
+def _finish_run(a: _Attempt, recorded: bool) -> None:
+    """End the trial's MLflow run with its metrics and artifacts (best effort: the Optuna
+    record is the truth); a finished trial's uploaded resume checkpoints are deleted."""
+    if a.run_id is None or a.setup is None:
+        return
+    try:
+        a.tracker.finish_trial(
+            a.run_id,
+            state=a.state if recorded else "FAIL",
+            status="KILLED" if a.interrupted is not None else None,
+            metrics=a.metrics,
+            artifacts=a.ckpt_dir,
+            error=a.error if a.state == "FAIL" else None,
+            traceback_text=a.trace,
+            tags={schema.TAG_FIT_SECONDS: f"{a.fit_seconds:.3f}"},
+        )
+        if recorded and a.state != "FAIL" and a.sync is not None and a.sync.uploaded:
+            remove_uploads(a.tracker, a.run_id)  # its best.ckpt is the result now
+    except Exception as exc:
+        log.warning("trial %d: MLflow: %s", a.number, _one_line(exc))
+
+
+def _report(a: _Attempt, recorded: bool) -> TrialOutcome:
+    """The trial's outcome, as one log line (a worker's log) and a ``TrialOutcome``."""
     outcome = TrialOutcome(
-        number=number,
-        label=setup.label if setup else "?",
-        seed=setup.seed if setup else None,
-        state=state.name if recorded else "LOST",
-        value=value,
-        seconds=seconds,
-        error=error if state != TrialState.PRUNED else None,
+        number=a.number,
+        label=a.setup.label if a.setup else "?",
+        seed=a.setup.seed if a.setup else None,
+        state=a.state if recorded else "LOST",
+        value=a.value,
+        seconds=time.perf_counter() - a.started,
+        error=a.error if a.state != "PRUNED" else None,
     )
     level = logging.WARNING if outcome.state in ("FAIL", "LOST") else logging.INFO
     log.log(
         level,
         "trial %d %r seed %s: %s in %.1fs%s%s",
-        number,
+        a.number,
         outcome.label,
         outcome.seed,
         outcome.state,
-        seconds,
-        "" if value is None else f" {sweep.spec.objective.metric}={value:.4g}",
+        outcome.seconds,
+        "" if a.value is None else f" {a.sweep.spec.objective.metric}={a.value:.4g}",
         f" ({outcome.error})" if outcome.error else "",
     )
-    if trace is not None:
-        log.debug("trial %d traceback:\n%s", number, trace)
-    if interrupted is not None:
-        raise Interrupted(str(interrupted))
+    if a.trace is not None:
+        log.debug("trial %d traceback:\n%s", a.number, a.trace)
     return outcome
 
 

@@ -24,7 +24,7 @@ import pytest
 import torch
 
 from cops import schema
-from cops.cli.sweep import user_overrides
+from cops.cli._options import user_overrides
 from cops.config import resolve_config
 from cops.data.io import read_depth_png
 from cops.data.pseudo import cache_path

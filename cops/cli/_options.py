@@ -1,0 +1,358 @@
+"""The sweep commands' shared options, declared once.
+
+Every option a sweep takes (``cops.sweep.options.SweepOptions``) has one declaration here;
+``sweep_command`` adds the ones a command names to its signature and hands the command one
+``SweepArgs``: the spec (or the study), and a ``SweepOptions`` holding only what the user
+gave, every other field at ``SweepOptions``'s own default. Adding a sweep option is one field
+of ``SweepOptions`` and one entry of ``_DECLARED``.
+
+A command can name its sweep by its spec (``SPEC``, a file or a shipped name), or by its
+study (``--study NAME``, or ``COPS_STUDY``), which a worker joins with nothing else: the study
+records the spec, profile and options it was enqueued with (``Sweep.from_study``).
+"""
+
+from __future__ import annotations
+
+import functools
+import inspect
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+
+from cops.cli._common import fail
+
+if TYPE_CHECKING:
+    from cops.sweep import Sweep
+    from cops.sweep.cells import UserOverrides
+    from cops.sweep.options import SweepOptions
+
+__all__ = ["SweepArgs", "sweep_command", "user_overrides"]
+
+# Each: the parameter's name, its type, its typer.Option; the help's default is the field's.
+_DECLARED: dict[str, tuple[Any, Any]] = {
+    "profile": (
+        str | None,
+        typer.Option("--profile", "-p", help="Profile of the spec (default: paper)."),
+    ),
+    "storage": (
+        str | None,
+        typer.Option(
+            "--storage",
+            envvar="COPS_STORAGE",
+            help="Optuna storage URL (default: `sqlite:///<runs dir>/optuna.db`).",
+        ),
+    ),
+    "tracking_uri": (
+        str | None,
+        typer.Option(
+            "--tracking-uri",
+            envvar="MLFLOW_TRACKING_URI",
+            help="MLflow tracking URI (default: the study's, else "
+            "`sqlite:///<runs dir>/mlflow.db`).",
+        ),
+    ),
+    "runs_dir": (
+        Path | None,
+        typer.Option(
+            "--runs-dir",
+            envvar="COPS_RUNS_DIR",
+            help="Folder of databases, checkpoints and logs (default: cops-runs).",
+        ),
+    ),
+    "heartbeat_interval": (
+        int | None,
+        typer.Option(
+            "--heartbeat-interval",
+            envvar="COPS_HEARTBEAT_INTERVAL",
+            min=1,
+            help="Seconds between heartbeats of a running trial (default: {default}).",
+            show_default=False,
+        ),
+    ),
+    "grace_period": (
+        int | None,
+        typer.Option(
+            "--grace-period",
+            envvar="COPS_GRACE_PERIOD",
+            min=1,
+            help="Seconds of silence before a running trial is failed and re-queued "
+            "(default: {default}).",
+            show_default=False,
+        ),
+    ),
+    "max_retry": (
+        int | None,
+        typer.Option(
+            "--max-retry",
+            min=0,
+            help="Re-queues of a trial whose worker died (default: {default}).",
+            show_default=False,
+        ),
+    ),
+    "objective": (
+        str | None,
+        typer.Option(
+            "--objective",
+            help="What a trial runs: fit (train), or trivial (no training; for load tests) "
+            "(default: {default}).",
+            show_default=False,
+        ),
+    ),
+    "trial_seconds": (
+        float | None,
+        typer.Option(
+            "--trial-seconds",
+            min=0.0,
+            help="trivial objective: seconds per trial (default: {default}).",
+            show_default=False,
+        ),
+    ),
+    "data_root": (
+        list[str] | None,
+        typer.Option(
+            "--data-root",
+            envvar="COPS_DATA_ROOT",
+            help="The dataset root for every cell (DIR), or per dataset (ms2=DIR, "
+            "repeatable); made absolute. Part of the study's identity.",
+            show_default=False,
+        ),
+    ),
+    "sets": (
+        list[str] | None,
+        typer.Option(
+            "--set",
+            help="KEY=VALUE: a dotted override of the base config for every cell "
+            "(--set trainer.max_epochs=1; repeatable). Part of the study's identity.",
+            show_default=False,
+        ),
+    ),
+}
+#: The options that make a study's identity: with ``--study`` the study's record has them.
+_IDENTITY = ("profile", "data_root", "sets")
+_STUDY = typer.Option(
+    "--study",
+    envvar="COPS_STUDY",
+    help="The study to join, by name (cops-sweep studies lists them): its record holds the "
+    "spec, profile and options, so no spec file is needed.",
+    show_default=False,
+)
+
+
+@dataclass(frozen=True)
+class SweepArgs:
+    """What a sweep command was given: its spec or study, and the options the user set."""
+
+    spec: Path | None
+    study: str | None
+    options: SweepOptions
+    given: frozenset[str]
+
+    def load(self, *, unfinished: bool = True) -> Sweep:
+        """The sweep: from the spec (checked against ``--study`` when both are given), else
+        from the study's record (``--study``, else the storage's only unfinished study, or
+        with ``unfinished=False`` its only study)."""
+        # deferred: the sweep service's models and SQL helpers (~150 ms) stay out of --help.
+        from cops.sweep import Sweep
+
+        _quiet_libraries()
+        if self.spec is not None:
+            sweep = Sweep.load(self.spec, options=self.options)
+            if self.study is not None and self.study != sweep.name:
+                fail(
+                    f"--study: {self.study} is not the study of {self.spec} with these "
+                    f"options ({sweep.name}); give one of the two"
+                )
+            return sweep
+        clash = [_flag(n) for n in _IDENTITY if n in self.given]
+        if clash:
+            fail(
+                f"{clash[0]}: a study records its profile, --set and --data-root; "
+                "with --study (or no spec) give none"
+            )
+        opts = self.options
+        name = self.study or self._pick(unfinished=unfinished)
+        sweep = Sweep.from_study(
+            name, storage=opts.storage, tracking_uri=opts.tracking_uri, runs_dir=opts.runs_dir
+        )
+        local = {
+            n: getattr(opts, n)
+            for n in ("heartbeat_interval", "grace_period", "max_retry", "objective")
+            if n in self.given
+        }
+        return sweep.with_options(**local) if local else sweep
+
+    def _pick(self, *, unfinished: bool) -> str:
+        """The storage's only unfinished study (or only study); several: listed, exit 2."""
+        from cops._util import mask_url
+        from cops.sweep import list_studies
+        from cops.sweep.storage import default_runs_dir, default_storage_url
+
+        url = self.options.storage or default_storage_url(
+            self.options.runs_dir or default_runs_dir()
+        )
+        found = [s for s in list_studies(url) if s.recorded]
+        what = "unfinished study" if unfinished else "study"
+        pool = [s for s in found if s.unfinished] if unfinished else found
+        if len(pool) == 1:
+            return pool[0].name
+        if not pool:
+            fail(
+                f"no {what} in {mask_url(url)} to join: give a SPEC or --study NAME "
+                "(cops-sweep studies lists them)"
+            )
+        typer.echo(
+            f"error: {len(pool)} {what}s in {mask_url(url)}; pick one with --study:", err=True
+        )
+        for s in pool:
+            counts = ", ".join(f"{k.lower()} {v}" for k, v in s.counts.items() if v)
+            typer.echo(f"  {s.name}  ({counts or 'no trials'})", err=True)
+        raise typer.Exit(2)
+
+
+def _flag(name: str) -> str:
+    info = _DECLARED[name][1]
+    return str(info.default)  # typer keeps the first declaration in ``default``
+
+
+def _quiet_libraries() -> None:
+    """Keep Optuna's and MLflow's INFO lines ("A new study created in RDB", "Creating initial
+    MLflow database tables") out of the commands' output, which reports progress itself; their
+    warnings still show. ``MLFLOW_LOGGING_LEVEL`` set by the user wins, and workers inherit it."""
+    os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+
+
+def user_overrides(data_root: list[str] | None, sets: list[str] | None) -> UserOverrides:
+    """``--data-root`` (DIR, or DATASET=DIR) and ``--set KEY=VALUE`` as ``UserOverrides``.
+
+    Roots are made absolute: a study's identity must not depend on the working directory.
+    """
+    # deferred: as in SweepArgs.load (pydantic models).
+    from cops import schema
+    from cops.config import parse_override
+    from cops.sweep.cells import UserOverrides
+
+    roots: dict[str, str] = {}
+    for text in data_root or []:
+        if not text.strip():  # COPS_DATA_ROOT= (empty) means none
+            continue
+        name, sep, rest = text.partition("=")
+        dataset, path = (name, rest) if sep and name in schema.DATASETS else ("", text)
+        if not path:
+            fail(f"--data-root: expected DIR or DATASET=DIR, got {text!r}")
+        if dataset in roots:
+            fail(f"--data-root: {dataset or 'the data root'} is given twice")
+        roots[dataset] = os.path.abspath(os.path.expanduser(path))
+    values: dict[str, object] = {}
+    for text in sets or []:
+        key, value = parse_override(text)
+        if key in values:
+            fail(f"--set: {key} is given twice")
+        if key == "data.root":
+            fail("--set: data.root is set with --data-root (DIR, or DATASET=DIR)")
+        values[key] = value
+    return UserOverrides(set=values, data_roots=roots)
+
+
+def _defaults() -> dict[str, Any]:
+    # deferred: cops.sweep.options imports the config models (pydantic), not for --help's
+    # sake (the help is built at import) but cheaply enough: it is a leaf of the sweep package.
+    from cops.sweep.options import SweepOptions
+
+    return {f.name: f.default for f in fields(SweepOptions)}
+
+
+def _parameter(name: str, defaults: dict[str, Any]) -> inspect.Parameter:
+    kind, info = _DECLARED[name]
+    info = _copy_info(info)
+    if info.help and "{default}" in info.help:
+        info.help = info.help.format(default=defaults[name])
+    return inspect.Parameter(
+        name, inspect.Parameter.KEYWORD_ONLY, default=None, annotation=Annotated[kind, info]
+    )
+
+
+def _copy_info(info: Any) -> Any:
+    import copy
+
+    return copy.copy(info)
+
+
+def sweep_command(
+    *names: str, spec: str = "optional", study: bool = True
+) -> Callable[[Callable[..., None]], Callable[..., None]]:
+    """Give a command the shared options ``names`` (keys of ``_DECLARED``), the SPEC argument
+    (``spec``: ``required``, ``optional`` or ``none``) and ``--study``. The command takes
+    ``args: SweepArgs`` first, then its own parameters."""
+
+    def wrap(command: Callable[..., None]) -> Callable[..., None]:
+        own = list(inspect.signature(command, eval_str=True).parameters.values())[1:]
+        defaults = _defaults()
+        extra: list[inspect.Parameter] = []
+        if spec != "none":
+            spec_type: Any = Path if spec == "required" else Path | None
+            arg = typer.Argument(
+                metavar="SPEC",
+                help="A sweep spec: a file, or a name (ablation_contr) from ./sweeps or the "
+                "shipped specs (cops-sweep specs lists them)"
+                + ("." if spec == "required" else "; or none, with --study NAME."),
+                show_default=False,
+            )
+            extra.append(
+                inspect.Parameter(
+                    "spec",
+                    inspect.Parameter.POSITIONAL_OR_KEYWORD,
+                    default=inspect.Parameter.empty if spec == "required" else None,
+                    annotation=Annotated[spec_type, arg],
+                )
+            )
+        params = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in own]
+        if study:
+            params.append(
+                inspect.Parameter(
+                    "study",
+                    inspect.Parameter.KEYWORD_ONLY,
+                    default=None,
+                    annotation=Annotated[str | None, _STUDY],
+                )
+            )
+        params += [_parameter(n, defaults) for n in names]
+
+        @functools.wraps(command)
+        def run(**kwargs: Any) -> None:
+            shared = {n: kwargs.pop(n) for n in names}
+            args = _args(kwargs.pop("spec", None), kwargs.pop("study", None), shared)
+            command(args, **kwargs)
+
+        run.__signature__ = inspect.Signature(extra + params)  # type: ignore[attr-defined]
+        run.__annotations__ = {p.name: p.annotation for p in extra + params}
+        del run.__wrapped__  # typer must read the signature above, not the command's
+        return run
+
+    return wrap
+
+
+def _args(spec: Path | None, study: str | None, shared: dict[str, Any]) -> SweepArgs:
+    from cops.sweep.options import SweepOptions
+
+    given = {n for n, v in shared.items() if v is not None and v != []}
+    data_root, sets = shared.pop("data_root", None), shared.pop("sets", None)
+    values = {n: v for n, v in shared.items() if v is not None}
+    if data_root or sets:
+        values["overrides"] = user_overrides(data_root, sets)
+    objective = values.get("objective")
+    if objective is not None:
+        from cops.sweep.objectives import OBJECTIVES
+
+        if objective not in OBJECTIVES:
+            fail(
+                f"--objective: unknown objective {objective!r}; expected one of "
+                f"{sorted(OBJECTIVES)}"
+            )
+    return SweepArgs(spec=spec, study=study, options=SweepOptions(**values), given=frozenset(given))
