@@ -187,6 +187,7 @@ class SweepArgs:
 
     def _pick(self, *, unfinished: bool) -> str:
         """The storage's only unfinished study (or only study); several: listed, exit 2."""
+        # deferred: as in load.
         from cops._util import mask_url
         from cops.sweep import list_studies
         from cops.sweep.storage import default_runs_dir, default_storage_url
@@ -339,6 +340,7 @@ def sweep_command(
 
 
 def _args(spec: Path | None, study: str | None, shared: dict[str, Any]) -> SweepArgs:
+    # deferred: the config models (pydantic) stay out of --help.
     from cops.sweep.options import SweepOptions
 
     given = {n for n, v in shared.items() if v is not None and v != []}
@@ -348,6 +350,7 @@ def _args(spec: Path | None, study: str | None, shared: dict[str, Any]) -> Sweep
         values["overrides"] = user_overrides(data_root, sets)
     objective = values.get("objective")
     if objective is not None:
+        # deferred: as above.
         from cops.sweep.objectives import OBJECTIVES
 
         if objective not in OBJECTIVES:

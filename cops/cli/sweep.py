@@ -489,9 +489,15 @@ def _print_status(sweep: Sweep) -> None:
         seeds = f"{done[schema.COL_SEED].nunique()}/{len(sweep.seeds)}"
         table.add_row(str(label), seeds, states or "-", value)
     Console().print(table)
+
     # Why the failed ones failed: the latest attempt of each cell x seed with no result.
-    finished = current[current[schema.COL_STATE].isin(("COMPLETE", "PRUNED"))]
-    recovered = set(zip(finished[schema.COL_CELL], finished[schema.COL_SEED], strict=True))
+    # One whose latest attempt was interrupted and re-queued (a live copy waits or runs) is
+    # not failed: it says where it resumes.
+    def keys(states: tuple[str, ...]) -> set[tuple[object, object]]:
+        rows = current[current[schema.COL_STATE].isin(states)]
+        return set(zip(rows[schema.COL_CELL], rows[schema.COL_SEED], strict=True))
+
+    recovered, live = keys(("COMPLETE", "PRUNED")), keys(("WAITING", "RUNNING"))
     failed = current[current[schema.COL_STATE] == "FAIL"].sort_values(schema.COL_TRIAL)
     latest = {}
     for row in failed.itertuples(index=False):
@@ -499,11 +505,28 @@ def _print_status(sweep: Sweep) -> None:
         key = (record[schema.COL_CELL], record[schema.COL_SEED])
         if key not in recovered:
             latest[key] = record
-    for record in latest.values():
-        typer.echo(
-            f"failed: trial {record[schema.COL_TRIAL]} {record[schema.COL_LABEL]!r} seed "
-            f"{record[schema.COL_SEED]}: {record[schema.COL_ERROR] or 'no error recorded'}"
-        )
+    epochs = _checkpoint_epochs(sweep)
+    for key, record in latest.items():
+        name = f"trial {record[schema.COL_TRIAL]} {record[schema.COL_LABEL]!r} seed {key[1]}"
+        error = record[schema.COL_ERROR] or "no error recorded"
+        if key in live:
+            epoch = epochs.get(record[schema.COL_TRIAL])
+            where = "starts over" if epoch is None else f"resumes at epoch {epoch}"
+            typer.echo(f"re-queued: {name} ({error}); {where}")
+        else:
+            typer.echo(f"failed: {name}: {error}")
+
+
+def _checkpoint_epochs(sweep: Sweep) -> dict[int, int]:
+    """Trial number -> the epoch an interrupted attempt's last checkpoint holds."""
+    study = sweep.study()
+    trials = [] if study is None else study.get_trials(deepcopy=False)
+    out = {}
+    for t in trials:
+        epoch = t.user_attrs.get(schema.ATTR_CHECKPOINT_EPOCH)
+        if isinstance(epoch, int):
+            out[t.number] = epoch
+    return out
 
 
 @sweep_command("storage", "tracking_uri", "runs_dir", spec="none", study=False)

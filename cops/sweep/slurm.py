@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from cops.errors import ConfigError
+from cops.errors import ConfigError, CopsError
 
 if TYPE_CHECKING:
     from cops.sweep.study import Sweep
@@ -142,11 +142,16 @@ class WorkerTask:
 
     def __call__(self, index: int) -> int:
         """Join the study and run trials until none is left; the count it ran."""
+        # deferred: this module is imported by the coordinator, which the worker imports.
         from cops.sweep import run_worker
         from cops.sweep.study import Sweep
 
         _log_to_stderr()
-        sweep = Sweep.from_study(self.study, runs_dir=self.runs_dir)
+        try:
+            sweep = Sweep.from_study(self.study, runs_dir=self.runs_dir)
+        except CopsError as exc:
+            log.error("error: %s", exc.message)
+            raise SystemExit(2) from None
         checkpoint_signal = _checkpoint_signal()
         log.info(
             "SLURM task %s of job %s joins %s",
@@ -160,9 +165,12 @@ class WorkerTask:
                 size_threads=True,
                 stop_signals=(signal.SIGTERM, signal.SIGINT, checkpoint_signal),
             )
-        except KeyboardInterrupt as exc:
+        except KeyboardInterrupt as exc:  # the trial is recorded and re-queued
             self._after_stop(str(exc), checkpoint_signal)
-            raise
+            return 0
+        except CopsError as exc:  # a wrong password, a missing study: one line, no traceback
+            log.error("error: %s", exc.message)
+            raise SystemExit(2) from None
         return len(report.outcomes)
 
     def checkpoint(self, *args: Any, **kwargs: Any) -> Any:

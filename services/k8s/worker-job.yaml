@@ -9,14 +9,15 @@
 #   kubectl apply -f services/k8s/worker-job.yaml && kubectl logs -f job/cops-worker
 #
 # A pod that dies mid-trial (preemption, OOM) leaves its trial RUNNING; once its heartbeat is
-# stale another worker fails it and re-queues it, and the retry resumes from the checkpoint
-# folder on the shared `cops-runs` volume (ReadWriteMany).
+# stale another worker fails it and re-queues it, and the retry resumes from the last
+# checkpoint its run stored in MLflow (the `cops-runs` volume is only a cache).
 #
 # Devices: the GPU limit below is what the pod sees (the device plugin sets its
 # CUDA_VISIBLE_DEVICES), so each worker trains on its own GPU. Threads: the worker sizes them
 # to the pod's CPU limit (its cgroup quota), no OMP_NUM_THREADS needed. For DDP trials on 2
 # GPUs a pod, set `nvidia.com/gpu: 2` and give the coordinator and the workers the same
-# `--set trainer.strategy=ddp --set trainer.devices=2` (they are part of the study's identity).
+# `--set trainer.strategy=ddp --set trainer.devices=2` on the coordinator (the study records
+# them; a --set makes the study's name `<spec>@<profile>+<hash>`, which `run` prints).
 apiVersion: batch/v1
 kind: Job
 metadata:
@@ -33,7 +34,8 @@ spec:
       containers:
         - name: worker
           image: cops-worker:latest
-          command: ["cops-sweep", "worker", "sweeps/ablation_contr.yaml", "--profile", "paper"]
+          # The study records its spec, profile and options: the image needs no spec file.
+          command: ["cops-sweep", "worker", "--study", "ablation_contr@paper"]
           env:
             - name: COPS_STORAGE
               value: postgresql+psycopg://cops@postgres:5432/optuna
@@ -59,5 +61,5 @@ spec:
       volumes:
         - name: data  # the dataset at the spec's data.root (data/MS2 under /app)
           persistentVolumeClaim: {claimName: cops-data}
-        - name: runs  # checkpoints keyed by cell and seed, shared so any pod resumes a retry
+        - name: runs  # a cache of checkpoints and logs; MLflow holds the checkpoints
           persistentVolumeClaim: {claimName: cops-runs}

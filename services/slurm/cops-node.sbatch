@@ -1,13 +1,14 @@
 #!/bin/bash
 # cops-sweep on whole multi-GPU nodes: each job takes one node and runs one worker per GPU
 # (or per group of GPUS_PER_TRIAL GPUs, each trial trained on its group with DDP), all
-# against the shared PostgreSQL storage and the MLflow server. Enqueue once first (on the
-# login node), with the same --set options the workers get:
+# against the shared PostgreSQL storage and the MLflow server. Each worker joins the study by
+# its name (`--study`): the study records the spec, profile and every --set it was enqueued
+# with. Enqueue once first (on the login node), then submit with the study's name:
 #   cops-sweep run sweeps/benchmark_ms2.yaml --profile paper --workers 0 \
 #       --set trainer.precision=bf16-mixed
-#   sbatch services/slurm/cops-node.sbatch
-# For DDP trials on 2 GPUs each: export GPUS_PER_TRIAL=2 and enqueue with
-#   --set trainer.precision=bf16-mixed --set trainer.strategy=ddp --set trainer.devices=2
+#   COPS_STUDY='benchmark_ms2@paper+<hash>' sbatch services/slurm/cops-node.sbatch
+# (the enqueue prints the study's name). For DDP trials on 2 GPUs each: enqueue with
+#   --set trainer.strategy=ddp --set trainer.devices=2   and export GPUS_PER_TRIAL=2.
 #
 # `--gpu I` indexes the GPUs SLURM gave the job (its CUDA_VISIBLE_DEVICES), so each worker sees
 # only its own. Threads: each worker takes the job's cores divided by the workers on the node
@@ -26,13 +27,8 @@
 # its workers; each records its trial as interrupted and re-queues it.
 set -euo pipefail
 
-SPEC="${COPS_SPEC:-sweeps/benchmark_ms2.yaml}"
-PROFILE="${COPS_PROFILE:-paper}"
-SETS=(--set trainer.precision=bf16-mixed)
+STUDY="${COPS_STUDY:?set COPS_STUDY to the study to join (cops-sweep studies lists them)}"
 GPUS_PER_TRIAL="${GPUS_PER_TRIAL:-1}"
-if [ "$GPUS_PER_TRIAL" -gt 1 ]; then
-    SETS+=(--set trainer.strategy=ddp --set "trainer.devices=$GPUS_PER_TRIAL")
-fi
 export COPS_STORAGE="${COPS_STORAGE:-postgresql+psycopg://cops@db.cluster.example:5432/optuna}"
 export MLFLOW_TRACKING_URI="${MLFLOW_TRACKING_URI:-http://mlflow.cluster.example:5000}"
 export COPS_RUNS_DIR="${COPS_RUNS_DIR:-$HOME/cops-runs}"
@@ -46,7 +42,7 @@ IFS=, read -r -a GPUS <<< "${CUDA_VISIBLE_DEVICES:?no GPUs allocated (--gres=gpu
 pids=()
 for ((i = 0; i < ${#GPUS[@]}; i += GPUS_PER_TRIAL)); do
     group=$(seq -s, "$i" $((i + GPUS_PER_TRIAL - 1)))
-    cops-sweep worker "$SPEC" --profile "$PROFILE" "${SETS[@]}" --gpu "$group" &
+    cops-sweep worker --study "$STUDY" --gpu "$group" &
     pids+=($!)
 done
 trap 'kill -TERM "${pids[@]}" 2>/dev/null || true' TERM

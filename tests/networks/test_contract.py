@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from cops.networks import NETWORKS, NetOutput, build_network
+from cops.networks.dyspn import SEStoDepthBlock
 from tests.helpers.batches import H, W, tiny_batch
 from tests.networks.reference import PAPER_PARAMS
 
@@ -39,6 +40,11 @@ def test_output_shapes_and_finite(tiny: tuple[str, torch.nn.Module]) -> None:
 def test_backward_reaches_every_parameter(tiny: tuple[str, torch.nn.Module]) -> None:
     name, net = tiny
     net.train()
+    # A dropped stochastic-depth block (DySPN) is not run, so its parameters rightly get no
+    # gradient (test_dyspn.py checks that); here every block is kept.
+    for m in net.modules():
+        if isinstance(m, SEStoDepthBlock):
+            m.survival = 1.0
     out = net(tiny_batch())
     loss = out.depth.mean() + out.guidance.mean()
     for weight, pred in out.aux_preds:

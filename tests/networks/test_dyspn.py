@@ -3,6 +3,8 @@ iteration counts, stochastic depth."""
 
 from __future__ import annotations
 
+import copy
+
 import torch
 
 from cops.networks import build_network
@@ -14,6 +16,7 @@ from cops.networks.dyspn import (
     ring_offsets,
     ring_sum,
 )
+from tests.helpers.batches import tiny_batch
 
 
 def _naive_ring(x: torch.Tensor, kernel: int) -> torch.Tensor:
@@ -179,3 +182,55 @@ def test_dyspn_uses_relu_where_nlspn_uses_leaky_relu() -> None:
             act(x.clone()).sum().backward()
             assert x.grad is not None
             assert torch.allclose(x.grad, torch.full_like(x, expect_slope)), name
+
+
+def _bn_state(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {
+        k: v.clone() for k, v in module.state_dict().items() if "running" in k or "batches" in k
+    }
+
+
+def test_a_dropped_block_is_not_run_as_officially() -> None:
+    # The official StoDepth block returns relu(shortcut(x)) without touching its branch: the
+    # branch's BN statistics must not move and its parameters must get no gradient at all
+    # (a zero gradient would still let Adam move them through momentum and weight decay).
+    torch.manual_seed(5)
+    net = build_network("dyspn", size="tiny")
+    blocks = [blk for layer in range(1, 5) for blk in getattr(net.backbone, f"layer{layer}")]
+    dropped, kept = blocks[2], blocks[1]  # layer3.0 (stride 2: a projection shortcut), layer2.0
+    assert dropped.downsample is not None
+    for blk in blocks:
+        blk.survival = 1.0
+    dropped.survival = 1e-9  # dropped on every draw
+    branch = [dropped.conv1, dropped.bn1, dropped.conv2, dropped.bn2, dropped.se]
+    before = [_bn_state(m) for m in branch]
+    shortcut_before = _bn_state(dropped.downsample)
+    net.train()
+    out = net(tiny_batch(b=2, h=32, w=48))
+    (out.depth.mean() + out.guidance.mean()).backward()
+    for m, state in zip(branch, before, strict=True):
+        for k, v in _bn_state(m).items():
+            assert torch.equal(v, state[k]), k
+        for name, p in m.named_parameters():
+            assert p.grad is None, name
+    # The shortcut's projection runs, as officially; the kept block gets gradients.
+    moved = _bn_state(dropped.downsample)["1.running_mean"]
+    assert not torch.equal(moved, shortcut_before["1.running_mean"])
+    assert all(p.grad is not None for p in dropped.downsample.parameters())
+    assert all(p.grad is not None and p.grad.any() for p in kept.parameters())
+    # Adam with weight decay leaves the dropped branch where it was.
+    weights = [p.detach().clone() for m in branch for p in m.parameters()]
+    torch.optim.Adam(net.parameters(), lr=1e-2, weight_decay=1e-2).step()
+    for w, p in zip(weights, (p for m in branch for p in m.parameters()), strict=True):
+        assert torch.equal(w, p)
+
+
+def test_a_dropped_block_returns_the_shortcut_through_relu() -> None:
+    torch.manual_seed(6)
+    blk = SEStoDepthBlock(8, 16, stride=2, survival=1e-9)  # a projection shortcut
+    assert blk.downsample is not None
+    x = torch.randn(2, 8, 6, 6)
+    want = torch.relu(copy.deepcopy(blk.downsample).train()(x))
+    blk.train()
+    assert torch.equal(blk(x), want)
+    assert not blk.bn1.num_batches_tracked and not blk.bn2.num_batches_tracked

@@ -78,6 +78,8 @@ def _check_cli(command: list[str]) -> None:
             assert (ROOT / arg).is_file(), f"{arg} does not exist"
     envvars = {p.envvar for p in click_command.params if p.envvar}
     assert {"COPS_STORAGE", "MLFLOW_TRACKING_URI", "COPS_RUNS_DIR"} <= envvars
+    if command[1] == "worker":  # a worker joins by the study's name alone
+        assert "--study" in command or "COPS_STUDY" in envvars
 
 
 def test_compose_runs_the_five_services() -> None:
@@ -273,8 +275,8 @@ def test_slurm_array_runs_workers_on_the_shared_services() -> None:
     assert re.fullmatch(r"\d+-\d+(%\d+)?", directives["--array"])
     assert directives["--gres"].startswith("gpu:")
     assert directives["--signal"].startswith("TERM@")  # the worker re-queues its trial
-    assert re.search(r'^srun cops-sweep worker "\$SPEC" --profile "\$PROFILE"$', text, re.M)
-    _check_cli(["cops-sweep", "worker", "sweeps/ablation_contr.yaml", "--profile", "paper"])
+    assert re.search(r'^srun cops-sweep worker --study "\$STUDY"$', text, re.M)
+    _check_cli(["cops-sweep", "worker", "--study", "ablation_contr@paper"])
     storage = re.search(r'COPS_STORAGE="\$\{COPS_STORAGE:-([^}]+)\}"', text)
     assert storage and urlsplit(storage.group(1)).scheme == "postgresql+psycopg"
     assert urlsplit(storage.group(1)).password is None

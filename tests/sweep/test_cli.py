@@ -116,7 +116,7 @@ def test_help_reads_as_paragraphs_and_keeps_its_placeholders(
     monkeypatch.setenv("COLUMNS", "200")
     code, out, _ = cli_output(["--help"], capsys)
     assert code == 0
-    assert "then run them in local worker processes. Exits 1 when a trial of this run" in out
+    assert "or a SLURM job array. Exits 1 when a trial of this run failed" in out
     code, out, _ = cli_output(["run", "--help"], capsys)
     assert code == 0 and "(default: sqlite:///<runs dir>/optuna.db)" in out, out
     code, out, _ = cli_output(["data", "--help"], capsys)

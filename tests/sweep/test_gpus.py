@@ -249,10 +249,10 @@ def test_the_slurm_node_example_starts_one_pinned_worker_per_gpu_group() -> None
     script = Path(__file__).resolve().parents[2] / "services" / "slurm" / "cops-node.sbatch"
     assert subprocess.run(["bash", "-n", str(script)], check=False).returncode == 0
     text = script.read_text()
-    assert 'cops-sweep worker "$SPEC" --profile "$PROFILE" "${SETS[@]}" --gpu "$group" &' in text
+    assert 'cops-sweep worker --study "$STUDY" --gpu "$group" &' in text
     # The loop's groups, run as the script runs them: 4 GPUs in groups of 1 and of 2.
     loop = text[text.index("pids=()") : text.index("trap ")]
-    loop = loop.replace('cops-sweep worker "$SPEC" --profile "$PROFILE" "${SETS[@]}"', "echo")
+    loop = loop.replace('cops-sweep worker --study "$STUDY"', "echo")
     loop = loop.replace(" &\n", "\n").replace("    pids+=($!)\n", "")
     for per_trial, groups in (
         ("1", "--gpu 0\n--gpu 1\n--gpu 2\n--gpu 3\n"),
