@@ -4,7 +4,7 @@ Every option a sweep takes (``cops.sweep.options.SweepOptions``) has one declara
 ``sweep_command`` adds the ones a command names to its signature and hands the command one
 ``SweepArgs``: the spec (or the study), and a ``SweepOptions`` holding only what the user
 gave, every other field at ``SweepOptions``'s own default. Adding a sweep option is one field
-of ``SweepOptions`` and one entry of ``_DECLARED``.
+of ``SweepOptions`` (with its flag in the field's metadata).
 
 A command can name its sweep by its spec (``SPEC``, a file or a shipped name), or by its
 study (``--study NAME``, or ``COPS_STUDY``), which a worker joins with nothing else: the study
@@ -32,85 +32,9 @@ if TYPE_CHECKING:
 
 __all__ = ["SweepArgs", "sweep_command", "user_overrides"]
 
-# Each: the parameter's name, its type, its typer.Option; the help's default is the field's.
-_DECLARED: dict[str, tuple[Any, Any]] = {
-    "profile": (
-        str | None,
-        typer.Option("--profile", "-p", help="Profile of the spec (default: paper)."),
-    ),
-    "storage": (
-        str | None,
-        typer.Option(
-            "--storage",
-            envvar="COPS_STORAGE",
-            help="Optuna storage URL (default: `sqlite:///<runs dir>/optuna.db`).",
-        ),
-    ),
-    "tracking_uri": (
-        str | None,
-        typer.Option(
-            "--tracking-uri",
-            envvar="MLFLOW_TRACKING_URI",
-            help="MLflow tracking URI (default: the study's, else "
-            "`sqlite:///<runs dir>/mlflow.db`).",
-        ),
-    ),
-    "runs_dir": (
-        Path | None,
-        typer.Option(
-            "--runs-dir",
-            envvar="COPS_RUNS_DIR",
-            help="Folder of databases, checkpoints and logs (default: cops-runs).",
-        ),
-    ),
-    "heartbeat_interval": (
-        int | None,
-        typer.Option(
-            "--heartbeat-interval",
-            envvar="COPS_HEARTBEAT_INTERVAL",
-            min=1,
-            help="Seconds between heartbeats of a running trial (default: {default}).",
-            show_default=False,
-        ),
-    ),
-    "grace_period": (
-        int | None,
-        typer.Option(
-            "--grace-period",
-            envvar="COPS_GRACE_PERIOD",
-            min=1,
-            help="Seconds of silence before a running trial is failed and re-queued "
-            "(default: {default}).",
-            show_default=False,
-        ),
-    ),
-    "max_retry": (
-        int | None,
-        typer.Option(
-            "--max-retry",
-            min=0,
-            help="Re-queues of a trial whose worker died (default: {default}).",
-            show_default=False,
-        ),
-    ),
-    "objective": (
-        str | None,
-        typer.Option(
-            "--objective",
-            help="What a trial runs: fit (train), or trivial (no training; for load tests) "
-            "(default: {default}).",
-            show_default=False,
-        ),
-    ),
-    "trial_seconds": (
-        float | None,
-        typer.Option(
-            "--trial-seconds",
-            min=0.0,
-            help="trivial objective: seconds per trial (default: {default}).",
-            show_default=False,
-        ),
-    ),
+#: The two flags of ``SweepOptions.overrides``; every other shared option is declared once,
+#: by its field's ``flag`` metadata in ``cops.sweep.options``.
+_OVERRIDE_FLAGS: dict[str, tuple[Any, Any]] = {
     "data_root": (
         list[str] | None,
         typer.Option(
@@ -131,6 +55,31 @@ _DECLARED: dict[str, tuple[Any, Any]] = {
         ),
     ),
 }
+
+
+@functools.cache
+def _declared() -> dict[str, tuple[Any, Any]]:
+    """Every shared option: name -> (type, typer.Option), from ``SweepOptions``'s fields."""
+    import typing
+
+    # deferred: cops.sweep.options imports the config models (pydantic).
+    from cops.sweep.options import SweepOptions
+
+    hints = typing.get_type_hints(SweepOptions)
+    out: dict[str, tuple[Any, Any]] = {}
+    for f in fields(SweepOptions):
+        meta = dict(f.metadata)
+        if "flag" not in meta:
+            continue
+        decls = [meta.pop("flag")] + ([meta.pop("short")] if meta.get("short") else [])
+        meta.pop("short", None)
+        meta["help"] = meta["help"].format(default=f.default)
+        kind = hints[f.name]
+        optional = kind if f.default is None else kind | None  # None: "not given"
+        out[f.name] = (optional, typer.Option(*decls, show_default=False, **meta))
+    return {**out, **_OVERRIDE_FLAGS}
+
+
 #: The options that make a study's identity: with ``--study`` the study's record has them.
 _IDENTITY = ("profile", "data_root", "sets")
 _STUDY = typer.Option(
@@ -215,7 +164,7 @@ class SweepArgs:
 
 
 def _flag(name: str) -> str:
-    info = _DECLARED[name][1]
+    info = _declared()[name][1]
     return str(info.default)  # typer keeps the first declaration in ``default``
 
 
@@ -261,40 +210,23 @@ def user_overrides(data_root: list[str] | None, sets: list[str] | None) -> UserO
     return UserOverrides(set=values, data_roots=roots)
 
 
-def _defaults() -> dict[str, Any]:
-    # deferred: cops.sweep.options imports the config models (pydantic), not for --help's
-    # sake (the help is built at import) but cheaply enough: it is a leaf of the sweep package.
-    from cops.sweep.options import SweepOptions
-
-    return {f.name: f.default for f in fields(SweepOptions)}
-
-
-def _parameter(name: str, defaults: dict[str, Any]) -> inspect.Parameter:
-    kind, info = _DECLARED[name]
-    info = _copy_info(info)
-    if info.help and "{default}" in info.help:
-        info.help = info.help.format(default=defaults[name])
+def _parameter(name: str) -> inspect.Parameter:
+    kind, info = _declared()[name]
     return inspect.Parameter(
         name, inspect.Parameter.KEYWORD_ONLY, default=None, annotation=Annotated[kind, info]
     )
 
 
-def _copy_info(info: Any) -> Any:
-    import copy
-
-    return copy.copy(info)
-
-
 def sweep_command(
     *names: str, spec: str = "optional", study: bool = True
 ) -> Callable[[Callable[..., None]], Callable[..., None]]:
-    """Give a command the shared options ``names`` (keys of ``_DECLARED``), the SPEC argument
+    """Give a command the shared options ``names`` (``SweepOptions`` fields, ``data_root``
+    and ``sets``), the SPEC argument
     (``spec``: ``required``, ``optional`` or ``none``) and ``--study``. The command takes
     ``args: SweepArgs`` first, then its own parameters."""
 
     def wrap(command: Callable[..., None]) -> Callable[..., None]:
         own = list(inspect.signature(command, eval_str=True).parameters.values())[1:]
-        defaults = _defaults()
         extra: list[inspect.Parameter] = []
         if spec != "none":
             spec_type: Any = Path if spec == "required" else Path | None
@@ -323,7 +255,7 @@ def sweep_command(
                     annotation=Annotated[str | None, _STUDY],
                 )
             )
-        params += [_parameter(n, defaults) for n in names]
+        params += [_parameter(n) for n in names]
 
         @functools.wraps(command)
         def run(**kwargs: Any) -> None:

@@ -326,25 +326,21 @@ def worker(
     )
 
 
+@sweep_command("runs_dir", spec="none", study=False)
 def demo(
+    args: SweepArgs,
     workers: Annotated[int, typer.Option("--workers", "-w", min=1, help="Local workers.")] = 2,
-    runs_dir: Annotated[
-        Path | None,
-        typer.Option(
-            "--runs-dir",
-            envvar="COPS_RUNS_DIR",
-            help="Folder of databases, checkpoints and logs (default: cops-runs).",
-        ),
-    ] = None,
 ) -> None:
     """The main job (`make demo`): the synthetic ablation_contr sweep, then its table."""
     # deferred: as in SweepArgs.load.
-    from cops.sweep import run_sweep
-    from cops.sweep.options import SweepOptions
+    from dataclasses import replace
 
+    from cops.sweep import run_sweep
+
+    runs_dir = args.options.runs_dir
     spec = Path("ablation_contr")  # ./sweeps/ablation_contr.yaml, else the shipped one
-    options = SweepOptions(profile="synthetic", runs_dir=runs_dir)
-    sweep = SweepArgs(spec=spec, study=None, options=options, given=frozenset()).load()
+    options = replace(args.options, profile="synthetic")
+    sweep = replace(args, spec=spec, options=options).load()
     result = run_sweep(sweep, workers=workers)
     _print_status(sweep)
     if result.progress.finished:

@@ -34,6 +34,7 @@ __all__ = [
     "RECORD_VERSION",
     "StudyRecord",
     "SweepOptions",
+    "flag",
     "recordable_uri",
 ]
 
@@ -56,9 +57,17 @@ RECORD_VERSION = 1
 _SECRET_QUERY = ("password", "passwd", "pwd", "token", "secret", "key", "sig", "signature")
 
 
+def flag(name: str, *, help: str, short: str | None = None, **extra: Any) -> dict[str, Any]:
+    """A field's command-line flag, as ``field(metadata=...)``: the CLI builds every sweep
+    command's shared options from these (``cops.cli._options``). ``help`` may name the field's
+    ``{default}``; ``extra`` are ``typer.Option``'s keywords (``envvar``, ``min``)."""
+    return {"flag": name, "short": short, "help": help, **extra}
+
+
 @dataclass(frozen=True)
 class SweepOptions:
-    """Everything a sweep takes besides its spec; each field has its one default here.
+    """Everything a sweep takes besides its spec; each field has its one default here, and
+    its command-line flag in its metadata (a new option is one field).
 
     Attributes:
         profile: the spec's profile; None is ``paper``.
@@ -77,15 +86,79 @@ class SweepOptions:
             study's identity: with any, the study is ``<spec>@<profile>+<hash>``.
     """
 
-    profile: str | None = None
-    storage: str | None = None
-    tracking_uri: str | None = None
-    runs_dir: Path | None = None
-    heartbeat_interval: int | None = DEFAULT_HEARTBEAT_INTERVAL
-    grace_period: int | None = DEFAULT_GRACE_PERIOD
-    max_retry: int | None = DEFAULT_MAX_RETRY
-    objective: str = DEFAULT_OBJECTIVE
-    trial_seconds: float = 0.0
+    profile: str | None = field(
+        default=None,
+        metadata=flag("--profile", short="-p", help="Profile of the spec (default: paper)."),
+    )
+    storage: str | None = field(
+        default=None,
+        metadata=flag(
+            "--storage",
+            envvar="COPS_STORAGE",
+            help="Optuna storage URL (default: `sqlite:///<runs dir>/optuna.db`).",
+        ),
+    )
+    tracking_uri: str | None = field(
+        default=None,
+        metadata=flag(
+            "--tracking-uri",
+            envvar="MLFLOW_TRACKING_URI",
+            help="MLflow tracking URI (default: the study's, else "
+            "`sqlite:///<runs dir>/mlflow.db`).",
+        ),
+    )
+    runs_dir: Path | None = field(
+        default=None,
+        metadata=flag(
+            "--runs-dir",
+            envvar="COPS_RUNS_DIR",
+            help="Folder of databases, checkpoints and logs (default: cops-runs).",
+        ),
+    )
+    heartbeat_interval: int | None = field(
+        default=DEFAULT_HEARTBEAT_INTERVAL,
+        metadata=flag(
+            "--heartbeat-interval",
+            envvar="COPS_HEARTBEAT_INTERVAL",
+            min=1,
+            help="Seconds between heartbeats of a running trial (default: {default}).",
+        ),
+    )
+    grace_period: int | None = field(
+        default=DEFAULT_GRACE_PERIOD,
+        metadata=flag(
+            "--grace-period",
+            envvar="COPS_GRACE_PERIOD",
+            min=1,
+            help="Seconds of silence before a running trial is failed and re-queued "
+            "(default: {default}).",
+        ),
+    )
+    max_retry: int | None = field(
+        default=DEFAULT_MAX_RETRY,
+        metadata=flag(
+            "--max-retry",
+            min=0,
+            help="Re-queues of a trial whose worker died (default: {default}).",
+        ),
+    )
+    objective: str = field(
+        default=DEFAULT_OBJECTIVE,
+        metadata=flag(
+            "--objective",
+            help="What a trial runs: fit (train), or trivial (no training; for load tests) "
+            "(default: {default}).",
+        ),
+    )
+    trial_seconds: float = field(
+        default=0.0,
+        metadata=flag(
+            "--trial-seconds",
+            min=0.0,
+            help="trivial objective: seconds per trial (default: {default}).",
+        ),
+    )
+    # Two flags, --data-root and --set, which the CLI parses into one UserOverrides.
     overrides: UserOverrides = NO_OVERRIDES
 
     @classmethod
