@@ -111,7 +111,6 @@ class SlurmSettings:
             "name": name,
             "slurm_array_parallelism": count,
             "slurm_signal_delay_s": self.signal_delay_s,
-            "slurm_max_num_timeout": self.max_requeues,
             "tasks_per_node": 1,
             "nodes": 1,
         }
@@ -285,7 +284,9 @@ def submit_workers(sweep: Sweep, *, count: int, settings: SlurmSettings) -> Slur
 
     folder = settings.folder or sweep.runs_dir / "slurm" / sweep.name
     folder = folder.resolve()
-    executor = submitit.AutoExecutor(folder=folder / "%A_%a", cluster="slurm")
+    executor = submitit.AutoExecutor(
+        folder=folder / "%j", cluster="slurm", slurm_max_num_timeout=settings.max_requeues
+    )
     executor.update_parameters(**settings.parameters(name=f"cops-{sweep.name}", count=count))
     task = WorkerTask(sweep.name, str(sweep.runs_dir.resolve()))
     # The job's environment is this process's (sbatch exports it): the URLs go there, with

@@ -6,6 +6,7 @@ epoch and resumes from it like a fit, so that every test takes seconds, not minu
 
 from __future__ import annotations
 
+import re
 import subprocess
 import time
 from collections import Counter
@@ -53,8 +54,10 @@ def _run(topology: Topology, cluster: SlurmCluster, *args: str, timeout: float =
 
 
 def _submitted(out: str) -> str:
-    (line,) = [ln for ln in out.splitlines() if ln.startswith("submitted SLURM array job")]
-    return line.split()[4]
+    """The array job id ``run`` reported (its log line, or --no-wait's own line)."""
+    ids = set(re.findall(r"submitted SLURM array job (\d+)", out))
+    assert len(ids) == 1, out
+    return ids.pop()
 
 
 def _exactly_once(sweep: Sweep) -> list[Any]:
