@@ -142,8 +142,8 @@ def run(
     slurm_time: Annotated[
         str | None,
         typer.Option(
-            help="sbatch --time (MINUTES, HH:MM:SS, D-HH:MM:SS); the checkpoint signal comes "
-            "2 minutes before it.",
+            help="sbatch --time (MINUTES, HH:MM:SS, D-HH:MM:SS; default 24:00:00); the "
+            "checkpoint signal comes 2 minutes before it.",
             rich_help_panel=_SLURM_HELP,
         ),
     ] = None,
@@ -201,7 +201,7 @@ def run(
             parse_minutes(slurm_time)  # a bad --slurm-time before anything is enqueued
         slurm = SlurmSettings(
             partition=slurm_partition,
-            time=slurm_time,
+            time=slurm_time or SlurmSettings.time,
             gpus_per_task=slurm_gpus_per_task,
             cpus_per_task=slurm_cpus_per_task,
             mem=slurm_mem,

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from cops import schema
 from cops.errors import ConfigError, CopsError
 
 if TYPE_CHECKING:
@@ -81,8 +82,8 @@ class SlurmSettings:
 
     Attributes:
         partition, account, qos: ``--partition``, ``--account``, ``--qos``.
-        time: the time limit (``--time``'s formats); also when submitit's checkpoint
-            signal comes (``signal_delay_s`` before it).
+        time: the time limit (``--time``'s formats; default 24 hours, as submitit must
+            give one); submitit's checkpoint signal comes ``signal_delay_s`` before it.
         gpus_per_task, cpus_per_task, mem: ``--gpus-per-task``, ``--cpus-per-task``,
             ``--mem`` (``32G``).
         extra: any other sbatch option, as submitit's ``slurm_additional_parameters``
@@ -94,7 +95,7 @@ class SlurmSettings:
     """
 
     partition: str | None = None
-    time: str | None = None
+    time: str = "24:00:00"
     gpus_per_task: int | None = None
     cpus_per_task: int | None = None
     mem: str | None = None
@@ -114,8 +115,7 @@ class SlurmSettings:
             "tasks_per_node": 1,
             "nodes": 1,
         }
-        if self.time is not None:
-            params["timeout_min"] = parse_minutes(self.time)
+        params["timeout_min"] = parse_minutes(self.time)
         for key, value in (
             ("slurm_partition", self.partition),
             ("slurm_gpus_per_task", self.gpus_per_task),
@@ -144,6 +144,7 @@ class WorkerTask:
         # deferred: this module is imported by the coordinator, which the worker imports.
         from cops.sweep import run_worker
         from cops.sweep.study import Sweep
+        from cops.sweep.worker import slurm_ids
 
         _log_to_stderr()
         try:
@@ -152,10 +153,11 @@ class WorkerTask:
             log.error("error: %s", exc.message)
             raise SystemExit(2) from None
         checkpoint_signal = _checkpoint_signal()
+        ids = slurm_ids()
         log.info(
-            "SLURM task %s of job %s joins %s",
-            os.environ.get("SLURM_ARRAY_TASK_ID", index),
-            os.environ.get("SLURM_ARRAY_JOB_ID") or os.environ.get("SLURM_JOB_ID"),
+            "SLURM job %s (restart %s) joins %s",
+            ids.get(schema.ATTR_SLURM_JOB, "?"),
+            os.environ.get("SLURM_RESTART_COUNT", "0"),
             sweep.name,
         )
         try:

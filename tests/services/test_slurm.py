@@ -70,7 +70,7 @@ def _exactly_once(sweep: Sweep) -> list[Any]:
 
 def _task_logs(topology: Topology, sweep: Sweep) -> str:
     folder = topology.root / "runs" / "slurm" / sweep.name
-    return "\n".join(p.read_text(errors="replace")[-2000:] for p in sorted(folder.rglob("*.err")))
+    return "\n".join(p.read_text(errors="replace") for p in sorted(folder.rglob("*.err")))
 
 
 def test_run_on_slurm_runs_every_cell_once_and_prints_the_table(
@@ -206,7 +206,6 @@ def test_the_time_limit_signal_and_a_requeue_resume_the_trial_in_the_same_task(
         *WATCH,
     )
     job = _submitted(out)
-    task = f"{job}_0"
     sweep = topology.sweep(path, profile="synthetic")
     timings = []
     for how in ("scancel --signal=TERM", "scontrol requeue"):
@@ -214,6 +213,8 @@ def test_the_time_limit_signal_and_a_requeue_resume_the_trial_in_the_same_task(
             f"a trial with a checkpoint before {how}", lambda: running_with_checkpoint(sweep)
         )
         (victim,) = running_with_checkpoint(sweep)
+        task = victim.user_attrs[schema.ATTR_SLURM_JOB]  # one task: submitit's plain job
+        assert task == job, task
         t_signal = time.monotonic()
         if how == "scontrol requeue":
             slurm_cluster.scontrol("requeue", task)
