@@ -12,7 +12,9 @@ import pytest
 import requests
 
 from cops.sweep import run_sweep
+from cops.sweep.slurm import SlurmSettings, submit_workers
 from tests.helpers.services import MlflowServer, Postgres, Topology, finish
+from tests.helpers.slurm import SlurmCluster
 from tests.helpers.specs import tiny_spec, write_spec
 
 pytestmark = pytest.mark.services
@@ -112,3 +114,35 @@ def test_basic_auth_is_enforced_and_workers_authenticate_from_the_environment(
         if {t["key"]: t["value"] for t in r["data"]["tags"]}.get("cops.role") == "trial"
     ]
     assert sorted(r["info"]["status"] for r in trial_runs) == ["FINISHED", "FINISHED"]
+
+
+def test_a_slurm_task_with_a_wrong_password_says_so_in_one_line_and_claims_nothing(
+    monkeypatch: pytest.MonkeyPatch,
+    topology: Topology,
+    auth_server: MlflowServer,
+    password: str,
+    slurm_cluster: SlurmCluster,
+) -> None:
+    """An array task whose environment has a wrong MLflow password: one ``error:`` line in
+    its log (no traceback, no password), the task FAILED, both trials still WAITING."""
+    topology = Topology(topology.root, topology.storage_url, auth_server)
+    monkeypatch.setenv("MLFLOW_TRACKING_USERNAME", ADMIN)
+    monkeypatch.setenv("MLFLOW_TRACKING_PASSWORD", password)
+    path = write_spec(topology.root / "auth.yaml", tiny_spec("auth_slurm", cells=2))
+    sweep = topology.sweep(path, profile="synthetic")
+    assert run_sweep(sweep, workers=0, objective="trivial").enqueued.added == 2
+
+    # The tasks inherit this environment (sbatch passes it on), with the wrong password.
+    monkeypatch.setenv("MLFLOW_TRACKING_PASSWORD", "wrong")
+    for key in ("SLURM_CONF", "PATH"):
+        monkeypatch.setenv(key, slurm_cluster.env[key])
+    settings = SlurmSettings(cpus_per_task=1, mem="1G", time="5")
+    array = submit_workers(sweep, count=1, settings=settings)
+    slurm_cluster.wait_for_state(array.job_id, {"FAILED"}, timeout=120)
+    (log,) = array.folder.rglob("*_log.err")
+    text = log.read_text()
+    lines = [x for x in text.splitlines() if "error:" in x and "cops." in x]
+    assert len(lines) == 1 and "Traceback" not in text, text[-3000:]
+    assert "401" in lines[0] and "MLFLOW_TRACKING_PASSWORD" in lines[0], lines
+    assert password not in text and "wrong" not in text
+    assert sweep.status()["WAITING"] == 2 and sweep.status()["RUNNING"] == 0
