@@ -523,7 +523,8 @@ class _TrialNews:
         study = sweep.study()
         trials = [] if study is None else study.get_trials(deepcopy=False)
         self._said_done = {t.number for t in trials if t.state.is_finished()}
-        self._said_resumed = {t.number for t in trials if t.state != TrialState.RUNNING}
+        # A trial that runs already started before this look: only WAITING ones are news.
+        self._said_resumed = {t.number for t in trials if t.state != TrialState.WAITING}
 
     def lines(self, *, finished: bool, done: int, expected: int) -> list[str]:
         from optuna.trial import TrialState

@@ -14,6 +14,7 @@ from cops.sweep import Sweep, run_sweep, run_worker, trivial_objective
 from cops.sweep.objectives import read_checkpoint_epoch
 from tests.helpers.cli import cops_sweep
 from tests.helpers.recovery import one_complete_per_cell, running_with_checkpoint, wait_until
+from tests.helpers.services import BIN
 from tests.helpers.specs import cli_args, sweep_options, tiny_spec, write_spec
 
 
@@ -69,12 +70,60 @@ def test_an_interrupted_run_resumes_only_what_is_missing(stores: Path) -> None:
         for t in stopped
     }
     assert any(had_ckpt.values())
+    # What the user reads: one line per stopped trial, with where it resumes.
+    text = out.decode()
+    for t in stopped:
+        epoch = t.user_attrs.get("checkpoint_epoch")
+        where = "starts over" if epoch is None else f"resumes at epoch {epoch}"
+        line = (
+            f"trial {t.number} ({t.user_attrs['label']} s{t.user_attrs['seed']}) re-queued; "
+            f"{where}; rerun the same command"
+        )
+        assert line in text, text
+    assert any(t.user_attrs.get("checkpoint_epoch") is not None for t in stopped)
+    status = subprocess.run(
+        [
+            str(BIN / "cops-sweep"),
+            "status",
+            "--study",
+            sweep.name,
+            *cli_args(stores, heartbeat=False),
+        ],
+        cwd=stores,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert status.returncode == 0 and "failed:" not in status.stdout, status.stdout
+    assert status.stdout.count("re-queued: trial") == len(stopped), status.stdout
 
-    # Re-running does only what is missing, and the stopped trials resume from checkpoints.
-    assert run_sweep(sweep, workers=0).enqueued.added == 0
-    report = run_worker(sweep, objective=trivial_objective)
-    assert {o.state for o in report.outcomes} == {"COMPLETE"}
-    assert len(report.outcomes) == 4 - len(done_before)
+    # Re-running does only what is missing, and the stopped trials resume from checkpoints,
+    # which the run says.
+    rerun = subprocess.run(
+        [
+            str(BIN / "cops-sweep"),
+            "run",
+            str(path),
+            "--profile",
+            "synthetic",
+            "--workers",
+            "1",
+            "--objective",
+            "trivial",
+            "--trial-seconds",
+            "6",
+            *cli_args(stores),
+        ],
+        cwd=stores,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert rerun.returncode == 0, rerun.stdout + rerun.stderr
+    assert "enqueued 0" in rerun.stdout, rerun.stdout
+    resumed = [t for t in stopped if had_ckpt[t.number]]
+    assert rerun.stdout.count("from its checkpoint") == len(resumed), rerun.stdout
+    assert rerun.stdout.count(": COMPLETE test/all/rmse=") == 4 - len(done_before), rerun.stdout
     one_complete_per_cell(sweep)
     finished = {t.number: t for t in study.get_trials()}
     for copy in copies:
