@@ -146,6 +146,7 @@ class SweepArgs:
         )
         found = [s for s in list_studies(url) if s.recorded]
         what = "unfinished study" if unfinished else "study"
+        whats = "unfinished studies" if unfinished else "studies"
         pool = [s for s in found if s.unfinished] if unfinished else found
         if len(pool) == 1:
             return pool[0].name
@@ -155,7 +156,7 @@ class SweepArgs:
                 "(cops-sweep studies lists them)"
             )
         typer.echo(
-            f"error: {len(pool)} {what}s in {mask_url(url)}; pick one with --study:", err=True
+            f"error: {len(pool)} {whats} in {mask_url(url)}; pick one with --study:", err=True
         )
         for s in pool:
             counts = ", ".join(f"{k.lower()} {v}" for k, v in s.counts.items() if v)

@@ -37,7 +37,7 @@ import time
 import traceback
 import warnings
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any
@@ -379,6 +379,7 @@ class _Attempt:
     started: float = field(default_factory=time.perf_counter)
     trial: optuna.Trial | None = None
     setup: TrialSetup | None = None
+    config: TrainConfig | None = None  # what trains: the cell's, relative paths resolved
     resumed: Resumed | None = None
     run_id: str | None = None
     sync: CheckpointSync | None = None
@@ -464,8 +465,8 @@ def _set_up(a: _Attempt) -> None:
 
     a.sweep.reseed_sampler(a.study, a.number)
     a.trial = optuna.Trial(a.study, a.trial_id)
-    setup = a.sweep.setup_trial(a.trial)
-    a.setup = replace(setup, config=absolute_paths(setup.config, a.sweep.workdir))
+    setup = a.setup = a.sweep.setup_trial(a.trial)
+    a.config = absolute_paths(setup.config, a.sweep.workdir)
     a.resumed = prepare_resume(
         a.tracker, cell=setup.cell_id, seed=setup.seed, ckpt_dir=a.ckpt_dir, number=a.number
     )
@@ -520,7 +521,7 @@ def _start_run(a: _Attempt) -> None:
             **_resume_tags(resumed),
             **{_SLURM_TAGS[k]: v for k, v in slurm.items()},
         },
-        params=flatten(setup.config),
+        params=flatten(a.config or setup.config),
     )
     attrs[schema.ATTR_RUN_ID] = a.run_id
     for key, v in attrs.items():
@@ -542,7 +543,8 @@ def _train(a: _Attempt, objective: Objective, options: Mapping[str, Any], stop: 
     """Run the objective with its checkpoints synced to the run; COMPLETE with the spec's
     objective metric as the value."""
     setup, sweep = a.setup, a.sweep
-    assert setup is not None and a.run_id is not None and a.trial is not None
+    assert setup is not None and a.config is not None
+    assert a.run_id is not None and a.trial is not None
     ctx = TrialContext(
         study=sweep.name,
         profile=sweep.profile,
@@ -550,7 +552,7 @@ def _train(a: _Attempt, objective: Objective, options: Mapping[str, Any], stop: 
         label=setup.label,
         cell_id=setup.cell_id,
         seed=setup.seed,
-        config=setup.config,
+        config=a.config,
         ckpt_dir=a.ckpt_dir,
         run_id=a.run_id,
         tracking_uri=a.tracker.uri,
