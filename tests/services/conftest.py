@@ -1,6 +1,7 @@
 """Fixtures for the scaled-out topology: the machine's PostgreSQL (a fresh database per
 session), an ``mlflow server`` subprocess with a PostgreSQL backend store, and one test's
-``Topology`` over them. The helpers they build on are in ``tests.helpers.services``.
+``Topology`` over them, and a real single-node SLURM cluster. The helpers they build on are in
+``tests.helpers.services`` and ``tests.helpers.slurm``.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from tests.helpers.services import (
     postgres_url,
     unavailable,
 )
+from tests.helpers.slurm import SlurmCluster, SlurmError, slurm_available
 
 
 @pytest.fixture(scope="session")
@@ -74,3 +76,22 @@ def topology(
     for var in ("COPS_STORAGE", "MLFLOW_TRACKING_URI", "COPS_RUNS_DIR"):
         monkeypatch.delenv(var, raising=False)
     return Topology(tmp_path, postgres.url_for(databases["optuna"]), mlflow_server)
+
+
+@pytest.fixture(scope="session")
+def slurm_cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SlurmCluster]:
+    """A real single-node SLURM cluster (services/slurm/single-node.sh) on free loopback
+    ports, for the session; SLURM commands need its ``env`` (SLURM_CONF), which is set
+    nowhere else. Skips (fails under COPS_REQUIRE_SERVICES=1) without root or slurm-wlm."""
+    why = slurm_available()
+    if why is not None:
+        unavailable(why)
+    cluster = SlurmCluster(tmp_path_factory.mktemp("slurm"))
+    try:
+        cluster.start()  # on failure the script has stopped what it started
+    except SlurmError as exc:
+        unavailable(f"single-node.sh start failed: {exc}")
+    try:
+        yield cluster
+    finally:
+        cluster.stop()
