@@ -198,8 +198,24 @@ print(",".join(heavy))
         ("cops.predict", ("lightning", "torchmetrics")),
         ("cops.export", ("lightning", "torchmetrics")),
         ("cops.sweep.models", ("lightning", "torchmetrics")),
-        # --help stays instant: no torch, no sweep service, no pydantic model built.
-        ("cops.cli", ("torch", "optuna", "mlflow", "cops.sweep", "cops.data.ms2", "cops._util")),
+        # --help stays instant: no torch, no sweep service, no pydantic model built. The
+        # sweep package's front is lazy, and its options (which the commands' shared flags
+        # are built from) are a leaf: those two are all --help loads of it.
+        (
+            "cops.cli",
+            (
+                "torch",
+                "optuna",
+                "mlflow",
+                "pydantic",
+                "cops.config",
+                "cops.sweep.study",
+                "cops.sweep.cells",
+                "cops.data.ms2",
+                "cops._util",
+            ),
+        ),
+        ("cops.sweep.options", ("torch", "optuna", "pydantic", "cops.config", "cops._util")),
     ],
 )
 def test_light_modules_stay_light(module: str, forbidden: tuple[str, ...]) -> None:

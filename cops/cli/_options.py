@@ -65,7 +65,9 @@ def _declared() -> dict[str, tuple[Any, Any]]:
     # deferred: cops.sweep.options imports the config models (pydantic).
     from cops.sweep.options import SweepOptions
 
-    hints = typing.get_type_hints(SweepOptions)
+    # ``overrides``'s type is imported for type checking only (the module stays a leaf); it
+    # has no flag of its own, so a stand-in is enough to evaluate the annotations.
+    hints = typing.get_type_hints(SweepOptions, localns={"UserOverrides": object})
     out: dict[str, tuple[Any, Any]] = {}
     for f in fields(SweepOptions):
         meta = dict(f.metadata)
@@ -232,7 +234,6 @@ def sweep_command(
         if spec != "none":
             spec_type: Any = Path if spec == "required" else Path | None
             arg = typer.Argument(
-                metavar="SPEC",
                 help="A sweep spec: a file, or a name (ablation_contr) from ./sweeps or the "
                 "shipped specs (cops-sweep specs lists them)"
                 + ("." if spec == "required" else "; or none, with --study NAME."),

@@ -176,7 +176,7 @@ def run(
     slurm_folder: Annotated[
         Path | None,
         typer.Option(
-            help="submitit's job files and the tasks' logs (default: <runs dir>/slurm/<study>).",
+            help="submitit's job files and the tasks' logs (default: `<runs dir>/slurm/<study>`).",
             rich_help_panel=_SLURM_HELP,
             show_default=False,
         ),

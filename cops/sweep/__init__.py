@@ -21,27 +21,71 @@ Typical use::
     sweep.results()         # one row per trial: label, config keys, seed, state, metrics
 """
 
-from cops.sweep.coordinator import RunResult, run_sweep
-from cops.sweep.objectives import (
-    OBJECTIVES,
-    Objective,
-    TrialContext,
-    fit_objective,
-    trivial_objective,
-)
-from cops.sweep.publish import Published, publish_tables, sweep_table
-from cops.sweep.spec import SweepSpec, load_spec, parse_spec
-from cops.sweep.study import (
-    EnqueueResult,
-    Progress,
-    StudyInfo,
-    Sweep,
-    SweepOptions,
-    TrialSetup,
-    list_studies,
-)
-from cops.sweep.validate import validate_spec
-from cops.sweep.worker import WorkerReport, run_worker
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from cops.sweep.coordinator import RunResult, run_sweep
+    from cops.sweep.objectives import (
+        OBJECTIVES,
+        Objective,
+        TrialContext,
+        fit_objective,
+        trivial_objective,
+    )
+    from cops.sweep.options import SweepOptions
+    from cops.sweep.publish import Published, publish_tables, sweep_table
+    from cops.sweep.spec import SweepSpec, load_spec, parse_spec
+    from cops.sweep.study import (
+        EnqueueResult,
+        Progress,
+        StudyInfo,
+        Sweep,
+        TrialSetup,
+        list_studies,
+    )
+    from cops.sweep.validate import validate_spec
+    from cops.sweep.worker import WorkerReport, run_worker
+
+#: Where each name of the front lives: imported on first use (PEP 562), so that a light
+#: module of the package (``cops.sweep.options``, which the CLI's ``--help`` reads) does not
+#: load the service behind it.
+_FRONT = {
+    "RunResult": "coordinator",
+    "run_sweep": "coordinator",
+    "OBJECTIVES": "objectives",
+    "Objective": "objectives",
+    "TrialContext": "objectives",
+    "fit_objective": "objectives",
+    "trivial_objective": "objectives",
+    "SweepOptions": "options",
+    "Published": "publish",
+    "publish_tables": "publish",
+    "sweep_table": "publish",
+    "SweepSpec": "spec",
+    "load_spec": "spec",
+    "parse_spec": "spec",
+    "EnqueueResult": "study",
+    "Progress": "study",
+    "StudyInfo": "study",
+    "Sweep": "study",
+    "TrialSetup": "study",
+    "list_studies": "study",
+    "validate_spec": "validate",
+    "WorkerReport": "worker",
+    "run_worker": "worker",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _FRONT:
+        raise AttributeError(f"module 'cops.sweep' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"cops.sweep.{_FRONT[name]}"), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "OBJECTIVES",

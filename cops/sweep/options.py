@@ -20,10 +20,11 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 from urllib.parse import parse_qsl, urlsplit
 
-from cops.sweep.cells import NO_OVERRIDES, UserOverrides
+if TYPE_CHECKING:
+    from cops.sweep.cells import UserOverrides
 
 __all__ = [
     "DEFAULT_GRACE_PERIOD",
@@ -82,8 +83,8 @@ class SweepOptions:
         max_retry: re-queues of a trial whose worker died, before it stays FAIL.
         objective: what a trial runs: ``fit`` (train) or ``trivial`` (no training).
         trial_seconds: the trivial objective's seconds per trial.
-        overrides: the user's ``--set`` and ``--data-root`` for every cell. Part of the
-            study's identity: with any, the study is ``<spec>@<profile>+<hash>``.
+        overrides: the user's ``--set`` and ``--data-root`` for every cell (None: none).
+            Part of the study's identity: with any, the study is ``<spec>@<profile>+<hash>``.
     """
 
     profile: str | None = field(
@@ -158,8 +159,9 @@ class SweepOptions:
             help="trivial objective: seconds per trial (default: {default}).",
         ),
     )
-    # Two flags, --data-root and --set, which the CLI parses into one UserOverrides.
-    overrides: UserOverrides = NO_OVERRIDES
+    # Two flags, --data-root and --set, which the CLI parses into one UserOverrides; None is
+    # none (this module is a leaf the CLI's --help reads: it builds no config model).
+    overrides: UserOverrides | None = None
 
     @classmethod
     def names(cls) -> tuple[str, ...]:
@@ -201,6 +203,9 @@ class StudyRecord:
 
     @property
     def overrides(self) -> UserOverrides:
+        # deferred: the config models (pydantic) stay out of this leaf.
+        from cops.sweep.cells import UserOverrides
+
         return UserOverrides(set=dict(self.set), data_roots=dict(self.data_roots))
 
     def to_json(self) -> dict[str, Any]:

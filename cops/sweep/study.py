@@ -106,8 +106,6 @@ class Sweep:
     ) -> None:
         opts = options or SweepOptions()
         if changes:
-            if changes.get("overrides", opts.overrides) is None:
-                changes["overrides"] = NO_OVERRIDES
             opts = replace(opts, **changes)  # TypeError names an unknown option
         if opts.runs_dir is not None and not isinstance(opts.runs_dir, Path):
             opts = replace(opts, runs_dir=Path(opts.runs_dir))
@@ -118,7 +116,7 @@ class Sweep:
         self.spec_text = text if text is not None else dump_spec(spec)
         self.source = str(path) if path is not None else spec.name
         self.profile = opts.profile or DEFAULT_PROFILE
-        self.user = opts.overrides
+        self.user = opts.overrides or NO_OVERRIDES
         self.base_name = spec.study_name(self.profile)  # raises on an unknown profile
         self.name = self.base_name if self.user.empty else f"{self.base_name}+{self.user.key()}"
         check_user_overrides(spec, self.user, source=self.source)
