@@ -23,7 +23,7 @@ Typical use::
 
 from __future__ import annotations
 
-import importlib
+from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -48,6 +48,25 @@ if TYPE_CHECKING:
     )
     from cops.sweep.validate import validate_spec
     from cops.sweep.worker import WorkerReport, run_worker
+
+
+def _module(name: str) -> ModuleType:
+    """The sub-module ``name`` of the front, imported now (each by a plain import: nothing is
+    imported by a computed name)."""
+    # deferred: the front is lazy (below); each sub-module is loaded on its first use.
+    from cops.sweep import coordinator, objectives, options, publish, spec, study, validate, worker
+
+    return {
+        "coordinator": coordinator,
+        "objectives": objectives,
+        "options": options,
+        "publish": publish,
+        "spec": spec,
+        "study": study,
+        "validate": validate,
+        "worker": worker,
+    }[name]
+
 
 #: Where each name of the front lives: imported on first use (PEP 562), so that a light
 #: module of the package (``cops.sweep.options``, which the CLI's ``--help`` reads) does not
@@ -82,7 +101,7 @@ _FRONT = {
 def __getattr__(name: str) -> Any:
     if name not in _FRONT:
         raise AttributeError(f"module 'cops.sweep' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"cops.sweep.{_FRONT[name]}"), name)
+    value = getattr(_module(_FRONT[name]), name)
     globals()[name] = value
     return value
 
