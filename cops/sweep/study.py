@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from cops import schema
 from cops._util import mask_url, sqlite_path
 from cops.config import TrainConfig, flatten
-from cops.errors import ConfigError, SpecError, StorageError
+from cops.errors import ConfigError, SpecError, StorageError, TrackingError
 from cops.schema import ATTR_CELL, ATTR_LABEL, CellRef
 from cops.sweep import _enqueue, _optuna, _queries
 from cops.sweep._enqueue import EnqueueResult, TrialSetup
@@ -185,6 +185,12 @@ class Sweep:
         where = f"study {name}"
         spec = parse_spec_text(record.spec_text, source=where)
         tracking = tracking_uri or os.environ.get("MLFLOW_TRACKING_URI") or record.tracking_uri
+        if tracking is None:  # it held a token, so the study kept no copy of it
+            raise TrackingError(
+                f"{where} did not record its tracking URI (it held a credential): set "
+                "MLFLOW_TRACKING_URI or give --tracking-uri",
+                field="tracking-uri",
+            )
         sweep = cls(
             spec,
             text=record.spec_text,

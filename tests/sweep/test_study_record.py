@@ -3,16 +3,17 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
 from cops import schema
-from cops.errors import StorageError
+from cops.errors import StorageError, TrackingError
 from cops.sweep import Sweep, TrialContext, run_sweep, run_worker, trivial_objective
 from cops.sweep.cells import UserOverrides
 from cops.sweep.options import SweepOptions, recordable_uri
-from cops.sweep.storage import open_storage, read_record
+from cops.sweep.storage import open_storage, read_record, write_record
 from tests.helpers.cli import cli_output
 from tests.helpers.specs import sweep_options, tiny_spec, write_spec
 
@@ -43,6 +44,14 @@ def test_from_study_rebuilds_the_same_sweep_without_the_spec_file(stores: Path) 
     ]
     with pytest.raises(StorageError, match="no study 'nope'"):
         Sweep.from_study("nope", storage=sweep.storage_url)
+    # A tracking URI with a token is not recorded: the worker must be given one.
+    study = sweep.study()
+    assert study is not None
+    write_record(study, replace(sweep.record(), tracking_uri=None))
+    with pytest.raises(TrackingError, match="did not record its tracking URI"):
+        Sweep.from_study(sweep.name, storage=sweep.storage_url)
+    given = Sweep.from_study(sweep.name, storage=sweep.storage_url, tracking_uri="sqlite:///x.db")
+    assert given.tracking_uri == "sqlite:///x.db"
 
 
 def test_the_record_never_holds_a_password() -> None:
