@@ -53,6 +53,31 @@ def _run(topology: Topology, cluster: SlurmCluster, *args: str, timeout: float =
     return out
 
 
+def _submit(topology: Topology, cluster: SlurmCluster, spec: Path, workers: int) -> str:
+    """``run SPEC --launcher slurm --no-wait`` of 2 s epochs (6 per trial); the array job."""
+    out = _run(
+        topology,
+        cluster,
+        "run",
+        str(spec),
+        "--profile",
+        "synthetic",
+        "--launcher",
+        "slurm",
+        "--workers",
+        str(workers),
+        "--no-wait",
+        "--objective",
+        "trivial",
+        "--trial-seconds",
+        "12",
+        *TASK,
+        *WATCH,
+    )
+    assert f"cops-sweep status --study {spec.stem}@synthetic" in out, out
+    return _submitted(out)
+
+
 def _submitted(out: str) -> str:
     """The array job id ``run`` reported (its log line, or --no-wait's own line)."""
     ids = set(re.findall(r"submitted SLURM array job (\d+)", out))
@@ -130,27 +155,7 @@ def test_a_task_cancelled_mid_trial_is_resumed_by_another_task_exactly_once(
     as interrupted and re-queued, and the other task resumes it from its checkpoint."""
     path = _kill_spec(topology, "slurm_cancel", cells=2)
     t0 = time.monotonic()
-    out = _run(
-        topology,
-        slurm_cluster,
-        "run",
-        str(path),
-        "--profile",
-        "synthetic",
-        "--launcher",
-        "slurm",
-        "--workers",
-        "2",
-        "--no-wait",
-        "--objective",
-        "trivial",
-        "--trial-seconds",
-        "12",
-        *TASK,
-        *WATCH,
-    )
-    job = _submitted(out)
-    assert "cops-sweep status --study slurm_cancel@synthetic" in out, out
+    job = _submit(topology, slurm_cluster, path, workers=2)
     sweep = topology.sweep(path, profile="synthetic")
     wait_until("both trials with a checkpoint", lambda: len(running_with_checkpoint(sweep)) == 2)
     victim = running_with_checkpoint(sweep)[0]
@@ -186,26 +191,7 @@ def test_the_time_limit_signal_and_a_requeue_resume_the_trial_in_the_same_task(
     limit) re-queues the trial and submitit requeues the task; later ``scontrol requeue``
     does the same from SLURM's side. Each time the task rejoins and resumes the trial."""
     path = _kill_spec(topology, "slurm_requeue", cells=2)
-    out = _run(
-        topology,
-        slurm_cluster,
-        "run",
-        str(path),
-        "--profile",
-        "synthetic",
-        "--launcher",
-        "slurm",
-        "--workers",
-        "1",
-        "--no-wait",
-        "--objective",
-        "trivial",
-        "--trial-seconds",
-        "12",
-        *TASK,
-        *WATCH,
-    )
-    job = _submitted(out)
+    job = _submit(topology, slurm_cluster, path, workers=1)
     sweep = topology.sweep(path, profile="synthetic")
     timings = []
     for how in ("scancel --signal=TERM", "scontrol requeue"):
