@@ -21,7 +21,7 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
-from cops import schema
+from cops import plugins, schema
 from cops._util import Frozen, json_hash, validation_error
 from cops.errors import ConfigError
 
@@ -121,10 +121,10 @@ class NetworkConfig(Frozen):
     @field_validator("name")
     @classmethod
     def _known_network(cls, name: str) -> str:
-        if name not in schema.NETWORK_NAMES:
-            raise ValueError(
-                f"unknown network {name!r}; expected one of {sorted(schema.NETWORK_NAMES)}"
-            )
+        # A built-in, an installed entry point's or a registered one (cops.plugins); only
+        # names are read here, no plugin is imported.
+        if name not in schema.NETWORK_NAMES and name not in plugins.network_names():
+            raise ValueError(plugins.unknown_network(name))
         return name
 
 

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any, cast
 import torch
 from torch import Tensor, nn
 
+from cops import plugins
 from cops.config import TrainConfig
 from cops.errors import ConfigError
 from cops.networks import DepthNetwork, build_network
@@ -53,6 +54,15 @@ def read_checkpoint_config(path: str | Path) -> TrainConfig:
     raw = (blob.get("hyper_parameters") or {}).get("config")
     if not isinstance(raw, dict):
         raise ConfigError("the checkpoint holds no cops training config", source=str(path))
+    network = raw.get("network")
+    name = network.get("name") if isinstance(network, dict) else None
+    if isinstance(name, str) and name not in plugins.network_names():
+        raise ConfigError(
+            f"it was trained with network {name!r}, which is not installed here: install the "
+            f"package that declares {name!r} in the entry-point group {plugins.GROUP!r} (or "
+            "register it with cops.networks.register_network)",
+            source=str(path),
+        )
     try:
         return TrainConfig.model_validate(raw)
     except Exception as exc:

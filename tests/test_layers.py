@@ -2,7 +2,8 @@
 
 The map (lowest first)::
 
-    0  errors, schema, _util           names, errors and helpers; import nothing of cops
+    0  errors, schema, _util,          names, errors and helpers; import nothing of cops
+       plugins                         (plugins: the names of other packages' networks)
     1  config                          typed configs
     2  data, networks, losses,          the method
        metrics, viz
@@ -32,10 +33,17 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "cops"
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("cops.errors", "cops.schema", "cops._util"),
+    ("cops.errors", "cops.schema", "cops._util", "cops.plugins"),
     ("cops.config",),
     ("cops.data", "cops.networks", "cops.losses", "cops.metrics", "cops.viz"),
-    ("cops.train", "cops.inference", "cops.evaluate", "cops.predict", "cops.export"),
+    (
+        "cops.train",
+        "cops.inference",
+        "cops.evaluate",
+        "cops.predict",
+        "cops.export",
+        "cops.testing",
+    ),
     ("cops.tables",),
     ("cops.sweep",),
     ("cops.cli",),

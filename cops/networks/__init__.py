@@ -13,10 +13,11 @@ from ImageNet weights take ``pretrained: PATH``, a local torchvision / timm ResN
 from __future__ import annotations
 
 import inspect
+import re
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from cops import schema
+from cops import plugins, schema
 from cops.errors import ConfigError
 from cops.networks.base import DepthNetwork, NetOutput
 from cops.networks.bpnet import build_bpnet
@@ -35,7 +36,9 @@ __all__ = [
     "DepthNetwork",
     "NetOutput",
     "build_network",
+    "network_builder",
     "predict_depth",
+    "register_network",
     "unknown_option",
 ]
 
@@ -57,13 +60,50 @@ if tuple(sorted(NETWORKS)) != schema.NETWORK_NAMES:  # pragma: no cover - a deve
     raise ImportError(f"cops.schema.NETWORK_NAMES must list exactly {sorted(NETWORKS)}")
 
 
+_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
+
+
+def register_network(name: str, builder: Callable[..., DepthNetwork]) -> None:
+    """Make ``builder`` the network ``name`` in this process (a notebook, a script).
+
+    The builder takes the built-ins' arguments, ``builder(*, size, **options)``, and returns
+    a ``DepthNetwork``. Configs and specs then name it like a built-in. Worker processes
+    started elsewhere (``cops-sweep run``'s workers, SLURM tasks) do not see a network
+    registered here: declare it in the entry-point group ``cops.networks`` of an installed
+    package instead (``cops.plugins``).
+    """
+    if not _NAME.match(name):
+        raise ConfigError(
+            f"network name {name!r}: use lower-case letters, digits and '_'",
+            field="network.name",
+        )
+    if name in NETWORKS:
+        raise ConfigError(
+            f"network {name!r} is a built-in one; pick another name", field="network.name"
+        )
+    if not callable(builder):
+        raise ConfigError(f"network {name}: the builder must be callable", field="network.name")
+    plugins.add_network(name, builder)
+
+
+def network_builder(name: str) -> Callable[..., DepthNetwork]:
+    """The builder of network ``name``: a built-in, a registered one, or an installed entry
+    point's (imported now); ``ConfigError`` naming the ways to add one when none is."""
+    if name in NETWORKS:
+        return NETWORKS[name]
+    builder = plugins.plugin_builder(name)
+    if builder is None:
+        raise ConfigError(plugins.unknown_network(name), field="network.name")
+    return builder
+
+
 def unknown_option(name: str, options: Iterable[str]) -> ConfigError | None:
     """The error for the first option that network ``name``'s builder does not take, or None.
 
     Only names are checked, without building anything (some networks take seconds to
     construct), so ``cops-sweep validate`` refuses an unknown option before any trial runs.
     """
-    params = inspect.signature(NETWORKS[name]).parameters
+    params = inspect.signature(network_builder(name)).parameters
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
         return None
     accepted = sorted(p for p in params if p != "size")
@@ -78,10 +118,7 @@ def unknown_option(name: str, options: Iterable[str]) -> ConfigError | None:
 
 def build_network(name: str, *, size: str = "paper", **options: Any) -> DepthNetwork:
     """Build a registered network; unknown names, sizes and options fail with the valid ones."""
-    if name not in NETWORKS:
-        raise ConfigError(
-            f"unknown network {name!r}; expected one of {sorted(NETWORKS)}", field="network.name"
-        )
+    builder = network_builder(name)
     if size not in SIZES:
         raise ConfigError(
             f"network {name}: unknown size {size!r}; expected one of {list(SIZES)}",
@@ -90,4 +127,11 @@ def build_network(name: str, *, size: str = "paper", **options: Any) -> DepthNet
     error = unknown_option(name, options)
     if error is not None:
         raise error
-    return NETWORKS[name](size=size, **options)
+    network = builder(size=size, **options)
+    if not isinstance(network, DepthNetwork):
+        raise ConfigError(
+            f"network {name}: its builder returned a {type(network).__name__}, not a "
+            "cops.networks.DepthNetwork",
+            field="network.name",
+        )
+    return network

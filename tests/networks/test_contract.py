@@ -5,9 +5,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cops.networks import NETWORKS, NetOutput, build_network
+from cops.networks import NETWORKS, build_network
 from cops.networks.dyspn import SEStoDepthBlock
-from tests.helpers.batches import H, W, tiny_batch
+from cops.testing import check_backward, check_forward
+from tests.helpers.batches import tiny_batch
 from tests.networks.reference import PAPER_PARAMS
 
 
@@ -26,39 +27,18 @@ def tiny(request: pytest.FixtureRequest) -> tuple[str, torch.nn.Module]:
 
 
 def test_output_shapes_and_finite(tiny: tuple[str, torch.nn.Module]) -> None:
-    name, net = tiny
-    out = net(tiny_batch())
-    assert isinstance(out, NetOutput)
-    assert out.depth.shape == (2, 1, H, W), name
-    assert out.guidance.shape[0] == 2 and out.guidance.shape[-2:] == (H, W), name
-    assert out.guidance.shape[1] == net.guidance_channels, name
-    assert torch.isfinite(out.depth).all() and torch.isfinite(out.guidance).all(), name
-    for weight, pred in out.aux_preds:
-        assert weight > 0 and pred.shape == (2, 1, H, W), name
+    _, net = tiny
+    check_forward(net, tiny_batch())
 
 
 def test_backward_reaches_every_parameter(tiny: tuple[str, torch.nn.Module]) -> None:
-    name, net = tiny
-    net.train()
+    _, net = tiny
     # A dropped stochastic-depth block (DySPN) is not run, so its parameters rightly get no
     # gradient (test_dyspn.py checks that); here every block is kept.
     for m in net.modules():
         if isinstance(m, SEStoDepthBlock):
             m.survival = 1.0
-    out = net(tiny_batch())
-    loss = out.depth.mean() + out.guidance.mean()
-    for weight, pred in out.aux_preds:
-        loss = loss + weight * pred.mean()
-    loss.backward()
-    unused = type(net).unused_parameters
-    missing = [
-        n
-        for n, p in net.named_parameters()
-        if p.requires_grad
-        and (p.grad is None or not torch.isfinite(p.grad).all())
-        and not any(n.startswith(prefix) for prefix in unused)
-    ]
-    assert not missing, f"{name}: no gradient reaches {missing[:5]}"
+    check_backward(net, tiny_batch())
 
 
 def test_eval_is_deterministic(tiny: tuple[str, torch.nn.Module]) -> None:
