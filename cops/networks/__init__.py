@@ -4,6 +4,11 @@
 returns a ``DepthNetwork``. ``build_network`` validates the name and the options and says
 which ones are valid. Every network follows the ``NetOutput`` contract (``cops.networks.base``).
 
+Networks of the user's own come from the entry-point group ``cops.networks`` of an installed
+package, or from ``register_network`` in the current process (``cops.plugins``);
+``network_builder`` finds a builder wherever it is registered, and ``cops.testing`` checks a
+network against the contract.
+
 ``predict_depth(network, batch, flip=...)`` is how a trained network is applied at test time
 (``cops.networks.testtime``: the flip augmentation); the networks whose official code starts
 from ImageNet weights take ``pretrained: PATH``, a local torchvision / timm ResNet file
