@@ -17,7 +17,17 @@ if TYPE_CHECKING:
 
     from cops.sweep.study import Sweep
 
-__all__ = ["Progress", "StudyInfo", "best", "list_studies", "progress", "results", "status"]
+__all__ = [
+    "Progress",
+    "StudyInfo",
+    "best",
+    "best_cell",
+    "cell_results",
+    "list_studies",
+    "progress",
+    "results",
+    "status",
+]
 
 
 @dataclass(frozen=True)
@@ -110,6 +120,58 @@ def results(sweep: Sweep) -> pd.DataFrame:
     frame = results_frame(rows, cells, keys=list(sweep.spec.search.space))
     frame[schema.COL_STALE] = False  # a search's cells are its trials' points
     return frame
+
+
+def _current(frame: pd.DataFrame, metric: str) -> pd.DataFrame:
+    """The COMPLETE trials of the current cells that have the objective metric."""
+    if metric not in frame.columns:
+        return frame.iloc[0:0]
+    ok = frame[(frame[schema.COL_STATE] == "COMPLETE") & ~frame[schema.COL_STALE].astype(bool)]
+    return ok[ok[metric].notna()]
+
+
+def cell_results(sweep: Sweep) -> pd.DataFrame:
+    """One row per cell with a COMPLETE trial, in the table's order: its label and cell id,
+    ``n`` (the seeds done) and ``seeds``, and for every metric ``m`` its mean over the seeds
+    (column ``m``), its sample standard deviation (``m:std``, NaN for one seed) and its value
+    per seed (``m:seeds``, a dict seed -> value)."""
+    import pandas as pd
+
+    frame = results(sweep)
+    ok = _current(frame, sweep.spec.objective.metric)
+    metrics = [c for c in frame.columns if "/" in c and pd.api.types.is_numeric_dtype(frame[c])]
+    order = {c.cell_id: i for i, c in enumerate(sweep.cells())}
+    rows = []
+    for cell, group in ok.groupby(schema.COL_CELL, sort=False):
+        group = group.sort_values(schema.COL_SEED)
+        row: dict[str, object] = {
+            schema.COL_LABEL: group[schema.COL_LABEL].iloc[0],
+            schema.COL_CELL: cell,
+            "n": len(group),
+            "seeds": [int(s) for s in group[schema.COL_SEED]],
+        }
+        for m in metrics:
+            values = group[m]
+            row[m] = float(values.mean())
+            row[f"{m}:std"] = float(values.std(ddof=1)) if len(values) > 1 else float("nan")
+            row[f"{m}:seeds"] = dict(zip(row["seeds"], map(float, values), strict=True))  # type: ignore[call-overload]
+        rows.append(row)
+    out = pd.DataFrame(rows)
+    if out.empty:
+        return out
+    out["_order"] = [order.get(c, len(order)) for c in out[schema.COL_CELL]]
+    return out.sort_values("_order", kind="stable").drop(columns="_order").reset_index(drop=True)
+
+
+def best_cell(sweep: Sweep) -> pd.Series | None:
+    """The ``cell_results`` row with the best mean objective (the table's bold row), or
+    None before any trial is COMPLETE."""
+    cells = cell_results(sweep)
+    metric = sweep.spec.objective.metric
+    if cells.empty or metric not in cells.columns:
+        return None
+    index = cells[metric].idxmin() if sweep.direction == "minimize" else cells[metric].idxmax()
+    return cells.loc[index]
 
 
 def best(sweep: Sweep) -> pd.Series | None:

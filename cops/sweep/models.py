@@ -33,6 +33,7 @@ from cops.errors import ConfigError, TrackingError
 from cops.sweep.tracking import open_client
 
 if TYPE_CHECKING:
+    import pandas as pd
     from mlflow.tracking import MlflowClient
 
     from cops.config import TrainConfig
@@ -44,6 +45,7 @@ __all__ = [
     "Registered",
     "ResolvedModel",
     "alias_for",
+    "choose_models",
     "load_model",
     "register_best",
     "registry_name",
@@ -200,21 +202,11 @@ def register_best(sweep: Sweep) -> list[Registered]:
 
     Raises ``TrackingError`` when the tracking store has no run of a chosen trial.
     """
-    frame = sweep.results()
     metric = sweep.spec.objective.metric
-    if frame.empty or metric not in frame.columns:
+    chosen = choose_models(sweep.results(), metric, minimize=sweep.direction == "minimize")
+    if chosen is None:
         return []
-    ok = frame[(frame[schema.COL_STATE] == "COMPLETE") & ~frame[schema.COL_STALE].astype(bool)]
-    ok = ok[ok[metric].notna() & ok[schema.COL_RUN_ID].notna()]
-    if ok.empty:
-        return []
-    lowest = sweep.direction == "minimize"
-    best: dict[str, Mapping[str, Any]] = {}
-    for row in ok.to_dict("records"):
-        have = best.get(row[schema.COL_LABEL])
-        if have is None or (row[metric] < have[metric] if lowest else row[metric] > have[metric]):
-            best[row[schema.COL_LABEL]] = row
-    overall = (min if lowest else max)(best.values(), key=lambda r: r[metric])
+    best, overall, why = chosen
     if sweep.is_search:  # a search's rows are its points: only the best one is worth a model
         best = {overall[schema.COL_LABEL]: overall}
     client = _client(sweep.tracking_uri)
@@ -229,11 +221,49 @@ def register_best(sweep: Sweep) -> list[Registered]:
             version, new = _version_for(client, name, sweep, row)
             for alias in aliases:
                 client.set_registered_model_alias(name, alias, version)
+            if row is overall:
+                client.update_model_version(name, version, description=why)
             run_id = str(row[schema.COL_RUN_ID])
             out.append(Registered(label, run_id, version, tuple(aliases), new))
     finally:
         logging.getLogger("mlflow.pytorch").removeFilter(once)
     return out
+
+
+def choose_models(
+    frame: pd.DataFrame, metric: str, *, minimize: bool
+) -> tuple[dict[str, Mapping[str, Any]], Mapping[str, Any], str] | None:
+    """From a sweep's results: each row label's best trial (its seed with the best
+    ``metric``), the one ``@best`` holds, and why, in words; None when nothing is COMPLETE.
+
+    ``@best`` is the table's best row by its mean over the seeds (the bold row), and holds
+    that row's best seed: the luckiest single seed of another row does not win it.
+    """
+    if frame.empty or metric not in frame.columns:
+        return None
+    ok = frame[(frame[schema.COL_STATE] == "COMPLETE") & ~frame[schema.COL_STALE].astype(bool)]
+    ok = ok[ok[metric].notna() & ok[schema.COL_RUN_ID].notna()]
+    if ok.empty:
+        return None
+    best: dict[str, Mapping[str, Any]] = {}
+    for row in ok.to_dict("records"):
+        have = best.get(row[schema.COL_LABEL])
+        better = have is None or (
+            row[metric] < have[metric] if minimize else row[metric] > have[metric]
+        )
+        if better:
+            best[row[schema.COL_LABEL]] = row
+    means = ok.groupby(schema.COL_LABEL, sort=False)[metric].agg(["mean", "std", "count"])
+    label = means["mean"].idxmin() if minimize else means["mean"].idxmax()
+    top = means.loc[label]
+    spread = "" if top["count"] < 2 else f" ± {top['std']:.4g}"
+    overall = best[label]
+    why = (
+        f"@best: {label}, the table's best row by its mean {metric} over {int(top['count'])} "
+        f"seed(s) ({top['mean']:.4g}{spread}); this version holds its best seed, "
+        f"{overall[schema.COL_SEED]} ({overall[metric]:.4g})"
+    )
+    return best, overall, why
 
 
 class _OnceFilter(logging.Filter):

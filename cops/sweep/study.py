@@ -447,14 +447,26 @@ class Sweep:
         """Done / expected for the current cells, with running, waiting and failed counts."""
         return _queries.progress(self)
 
-    def results(self) -> pd.DataFrame:
-        """One row per trial: the ``schema.COLUMNS``, one column per varying dotted config
-        key, one per metric key (``test/day/rmse``, ...), read from Optuna's user attrs."""
+    def results(self, *, by: Literal["trial", "cell"] = "trial") -> pd.DataFrame:
+        """``by="trial"``: one row per trial: the ``schema.COLUMNS``, one column per varying
+        dotted config key, one per metric key (``test/day/rmse``, ...), read from Optuna's
+        user attrs. ``by="cell"``: one row per cell, with the mean, ``:std`` and ``:seeds``
+        (per-seed values) of every metric over its COMPLETE seeds, and ``n``
+        (``cops.sweep._queries.cell_results``)."""
+        if by == "cell":
+            return _queries.cell_results(self)
         return _queries.results(self)
 
     def best(self) -> pd.Series | None:
-        """The results row of the best COMPLETE, current trial by the objective, or None."""
+        """The results row of the single best COMPLETE trial by the objective (one seed of
+        one cell: the luckiest seed, not the best cell), or None. The table's best row is
+        ``best_cell()``."""
         return _queries.best(self)
+
+    def best_cell(self) -> pd.Series | None:
+        """The ``results(by="cell")`` row with the best mean objective over its seeds: the
+        table's bold row, and the cell whose best seed the registry's ``@best`` holds."""
+        return _queries.best_cell(self)
 
     def best_model(self) -> str:
         """The registry URI of the sweep's best model, ``models:/<name>@best``, for
