@@ -74,18 +74,28 @@ def validation_error(
 ) -> E:
     """The first error of ``exc`` as one ``kind`` error: ``source: field: message``.
 
-    An unknown key reads ``unknown key``; further errors are counted, not listed.
+    An unknown key reads ``unknown key``; further errors are counted in its line and kept,
+    each as its own line, in its ``more`` (which the CLI prints after it).
     """
-    errors = exc.errors()
-    err = errors[0]
+    errors = [_one(err, kind, source=source, prefix=prefix) for err in exc.errors()]
+    first = errors[0]
+    if len(errors) == 1:
+        return first
+    error = kind(
+        f"{first.detail} (and {len(errors) - 1} more)", source=first.source, field=first.field
+    )
+    error.more = tuple(e.message for e in errors[1:])  # the CLI prints each on its own line
+    return error
+
+
+def _one(err: Any, kind: type[E], *, source: str | None, prefix: str) -> E:
     if err["type"] == "extra_forbidden":
         message = "unknown key"
     elif err["type"] == "union_tag_invalid":
         message = "unknown kind"
     else:
         message = str(err["msg"]).removeprefix("Value error, ")
-    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-    return kind(message + more, source=source, field=field_path(tuple(err["loc"]), prefix=prefix))
+    return kind(message, source=source, field=field_path(tuple(err["loc"]), prefix=prefix))
 
 
 def write_atomic(path: Path, data: str | bytes) -> None:

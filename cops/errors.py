@@ -38,6 +38,9 @@ class CopsError(Exception):
         field: the dotted field or setting inside it (``loss.contrastive.n``, ``storage``).
     """
 
+    #: Further errors of the same input, one line each (all of a spec's validation errors).
+    more: tuple[str, ...] = ()
+
     def __init__(self, detail: str, *, source: str | None = None, field: str | None = None):
         self.detail = " ".join(str(detail).split("\n"))
         self.source = source

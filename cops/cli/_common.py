@@ -132,6 +132,8 @@ def run(app: typer.Typer) -> None:
         sys.exit(2)
     except CopsError as exc:
         typer.echo(f"error: {render_error(exc)}", err=True)
+        for line in exc.more:  # every error of a spec, one per line
+            typer.echo(f"error: {line}", err=True)
         sys.exit(2)
     except UsageError as exc:
         typer.echo(f"error: {exc}", err=True)

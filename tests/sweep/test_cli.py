@@ -121,3 +121,19 @@ def test_help_reads_as_paragraphs_and_keeps_its_placeholders(
     assert code == 0 and "(default: sqlite:///<runs dir>/optuna.db)" in out, out
     code, out, _ = cli_output(["data", "--help"], capsys)
     assert code == 0 and "write the synthetic all-day set" in out
+
+
+def test_validate_prints_every_error_one_per_line(
+    workdir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    spec = tiny_spec("bad", seeds=(0, 0))
+    spec["objective"]["direction"] = "sideways"
+    spec["bogus"] = 1
+    path = write_spec(workdir / "bad.yaml", spec)
+    code, _, err = cli_output(["validate", str(path)], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 3, err
+    assert lines[0] == "error: " + str(path) + ": seeds: seeds must be distinct (and 2 more)"
+    assert lines[1].endswith("objective.direction: Input should be 'minimize' or 'maximize'")
+    assert lines[2] == f"error: {path}: bogus: unknown key"
+    assert files_under(workdir) == {Path("bad.yaml")}
