@@ -597,9 +597,29 @@ def specs() -> None:
         typer.echo("  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)).rstrip())
 
 
+def new(
+    name: Annotated[str, typer.Argument(help="The spec's name (letters, digits, _ - .).")],
+) -> None:
+    """Write a commented starter spec to ./sweeps/NAME.yaml (never over an existing file);
+    docs/specs.md documents every key."""
+    import re
+    from importlib import resources
+
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name):
+        fail(f"NAME: {name!r}: use letters, digits, '_', '-' and '.' (it names the study)")
+    path = Path("sweeps") / f"{name}.yaml"
+    if path.exists():
+        fail(f"{path} exists; pick another NAME or edit it")
+    text = (resources.files("cops") / "templates" / "starter.yaml").read_text()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text.replace("__NAME__", name))
+    typer.echo(f"wrote {path}; check it with: cops-sweep validate {name} --profile synthetic")
+
+
 def register(app: typer.Typer) -> None:
     """Add the sweep commands to the ``cops-sweep`` app."""
     app.command("specs")(specs)
+    app.command("new")(new)
     app.command("validate")(validate)
     app.command("run")(run)
     app.command("worker")(worker)
