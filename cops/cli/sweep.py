@@ -474,9 +474,16 @@ def _print_status(sweep: Sweep) -> None:
     metric = sweep.spec.objective.metric
     table = Table("label", "seeds done", "states", metric, box=None)
     current = frame[~frame[schema.COL_STALE].astype(bool)]
-    labels = [c.label for c in sweep.cells()] or list(dict.fromkeys(current[schema.COL_LABEL]))
-    for label in labels:
-        rows = current[current[schema.COL_LABEL] == label]
+    # By cell id, not label: a cell reused after an axis was added keeps its trials, which
+    # recorded the label it had then.
+    refs: list[tuple[str, str | None]] = [(c.label, c.cell_id) for c in sweep.cells()]
+    if not refs:
+        refs = [(str(label), None) for label in dict.fromkeys(current[schema.COL_LABEL])]
+    for label, cell in refs:
+        if cell is not None:
+            rows = current[current[schema.COL_CELL] == cell]
+        else:
+            rows = current[current[schema.COL_LABEL] == label]
         done = rows[rows[schema.COL_STATE] == "COMPLETE"]
         states = ", ".join(f"{s} {n}" for s, n in rows[schema.COL_STATE].value_counts().items())
         value = "-"
@@ -588,7 +595,8 @@ def specs() -> None:
         spec = load_spec(path)
         sweep = Sweep(spec, path=path)  # the paper profile
         cells = str(len(sweep.resolved_cells())) if not sweep.is_search else "-"
-        paper = spec.table.paper if spec.table is not None and spec.table.paper else "-"
+        # The paper's CSV it is laid out after, "own" for a table of the user's own.
+        paper = "-" if spec.table is None else (spec.table.paper or "own")
         where = folders.get(str(path.parent.resolve()), str(path.parent))
         seeds = str(len(sweep.seeds)) if not sweep.is_search else f"{sweep.expected()} trials"
         rows.append((name, where, spec.mode, cells, seeds, paper, ", ".join(spec.profiles)))

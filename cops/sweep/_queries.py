@@ -140,12 +140,14 @@ def cell_results(sweep: Sweep) -> pd.DataFrame:
     frame = results(sweep)
     ok = _current(frame, sweep.spec.objective.metric)
     metrics = [c for c in frame.columns if "/" in c and pd.api.types.is_numeric_dtype(frame[c])]
-    order = {c.cell_id: i for i, c in enumerate(sweep.cells())}
+    refs = sweep.cells()
+    order = {c.cell_id: i for i, c in enumerate(refs)}
+    labels = {c.cell_id: c.label for c in refs}  # a reused cell's trials hold its old label
     rows = []
     for cell, group in ok.groupby(schema.COL_CELL, sort=False):
         group = group.sort_values(schema.COL_SEED)
         row: dict[str, object] = {
-            schema.COL_LABEL: group[schema.COL_LABEL].iloc[0],
+            schema.COL_LABEL: labels.get(str(cell), group[schema.COL_LABEL].iloc[0]),
             schema.COL_CELL: cell,
             "n": len(group),
             "seeds": [int(s) for s in group[schema.COL_SEED]],

@@ -8,8 +8,11 @@ import math
 from collections.abc import Mapping
 from pathlib import Path
 
+import pytest
+
 from cops.sweep import Sweep, TrialContext, run_sweep, run_worker, trivial_objective
 from cops.sweep.models import choose_models
+from tests.helpers.cli import cli_output
 from tests.helpers.specs import sweep_options, tiny_spec, write_spec
 
 # L_base: one lucky seed (1.0) and a bad one (5.0), mean 3.0; n=30: 2.0 and 2.2, mean 2.1.
@@ -52,3 +55,27 @@ def test_at_best_follows_the_best_cell_not_the_luckiest_seed(stores: Path) -> No
     assert overall["label"] == "n=30" and overall["seed"] == 0
     assert why.startswith("@best: n=30, the table's best row by its mean test/all/rmse")
     assert "over 2 seed(s) (2.1 ± 0.1414)" in why and "best seed, 0 (2)" in why, why
+
+
+def test_status_counts_cells_reused_after_an_axis_is_added(
+    stores: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A grid that gains an axis keeps the cells whose config did not change (psi_max 20 is
+    the default); status counts their trials under their new labels."""
+    spec = tiny_spec("axis", cells=3, seeds=(0, 1))
+    spec["cells"][1] = {"grid": {"loss.contrastive.n": [30, 40]}}
+    path = write_spec(stores / "axis.yaml", spec)
+    sweep = Sweep.load(path, profile="synthetic", **sweep_options(stores))
+    run_sweep(sweep, workers=0, objective="trivial")
+    run_worker(sweep, objective=trivial_objective)
+    spec["cells"][1] = {
+        "grid": {"loss.contrastive.n": [30, 40], "loss.contrastive.psi_max": [20, 30]}
+    }
+    write_spec(path, spec)
+    store = ["--storage", sweep.storage_url, "--runs-dir", str(stores / "runs")]
+    code, out, err = cli_output(["status", str(path), "--profile", "synthetic", *store], capsys)
+    assert code == 0, err
+    assert "6/10 done" in out, out
+    rows = {line.split("  ")[0].strip(): line for line in out.splitlines()[1:] if "/2" in line}
+    assert "2/2" in rows["n=30, psi_max=20"] and "2/2" in rows["n=40, psi_max=20"], out
+    assert "0/2" in rows["n=30, psi_max=30"], out
