@@ -170,12 +170,21 @@ def _notes(table: Table) -> list[tuple[str, str]]:
     """(markdown, latex) footnotes for every mark the table uses, in a fixed order."""
     notes: list[tuple[str, str]] = []
     spec, counts = table.spec, table.counts
-    if _any(table, lambda e: e.rank is not None):
+    # The legend names only the marks the table shows: a column of two rows has a best and
+    # no second best (build.py), so a small table's legend promises no italics.
+    if _any(table, lambda e: e.rank == 2):
         notes.append(
             (
                 "**Bold**: the best, _italic_: the second best in each column "
                 "(equal printed values share a mark).",
                 r"\textbf{Bold}: The best, \underline{Underline}: The second-best",
+            )
+        )
+    elif _any(table, lambda e: e.rank == 1):
+        notes.append(
+            (
+                "**Bold**: the best in each column (equal printed values share the mark).",
+                r"\textbf{Bold}: The best",
             )
         )
     split = "Metrics on the test split (`test/<condition>/<metric>`)"

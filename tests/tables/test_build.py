@@ -294,3 +294,17 @@ def test_markdown_names_its_split_and_seeds_and_marks_what_mlflow_renders() -> N
     two = {k: [v[0], (v[0][0] + 0.1, v[0][1])] for k, v in one.items()}
     markdown = build_table(SPEC, CELLS, frame(_runs(two)), seeds=[0, 1]).to_markdown()
     assert "test split" in markdown and "mean ± std over seeds [0, 1]" in markdown
+
+
+@pytest.mark.parametrize(
+    ("labels", "italic"), [(["L_base", "n=45"], False), (["L_base", "n=45", "n=60"], True)]
+)
+def test_the_legend_names_only_the_marks_the_table_shows(labels: list[str], italic: bool) -> None:
+    """Two rows have a best and no second best: their legend promises no italics."""
+    values = {"L_base": [(3.0, 2.0)], "n=45": [(2.0, 1.0)], "n=60": [(2.5, 1.5)]}
+    cells = [c for c in CELLS if c.label in labels]
+    table = build_table(SPEC, cells, frame(_runs({k: values[k] for k in labels})), seeds=[0])
+    text = table.to_markdown()
+    assert "**Bold**: the best" in text
+    assert ("_italic_" in text) is italic, text
+    assert (text.count("_2.500_") == 1) is italic, text
