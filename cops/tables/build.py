@@ -495,6 +495,7 @@ def build_table(
         ConfigError: the spec does not fit the cells (a cell in no group, two cells on one
             row and group, a baseline matching nothing), naming the field.
     """
+    spec = spec.with_groups_from([c.config for c in cells])  # groups_from: one per value
     seeds = tuple(int(s) for s in seeds)
     if not seeds:
         raise ConfigError("a table needs at least one seed", field="seeds")

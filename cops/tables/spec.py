@@ -37,7 +37,7 @@ Example (the n / psi_max ablation)::
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from functools import cache
 from importlib import resources
 from typing import Annotated, Any, Literal
@@ -380,6 +380,11 @@ class TableSpec(Frozen):
         "all", description="the condition of every value when `conditions` is not given"
     )
     groups: tuple[Group, ...] = ()
+    groups_from: str | None = Field(
+        None,
+        description="one column group per value of this dotted config key, in the cells' "
+        "order (the pivot shortcut for `groups`)",
+    )
     metrics: tuple[Annotated[MetricColumn, BeforeValidator(_to_metric)], ...] = Field(min_length=1)
     baseline: dict[str, Scalar] | None = Field(
         None, description="the row every other row is tested against (Welch, >= 3 seeds)"
@@ -445,7 +450,11 @@ class TableSpec(Frozen):
                     f"group {group.id!r}: compare_to {group.compare_to!r} is not another group "
                     f"(expected one of {others})"
                 )
-        if self.csv_layout == "long" and not self.groups:
+        if self.groups_from is not None:
+            _check_config_key(self.groups_from)
+            if self.groups:
+                raise ValueError("give groups or groups_from, not both")
+        if self.csv_layout == "long" and not (self.groups or self.groups_from):
             raise ValueError("csv_layout: long needs groups")
         if self.highlight_conditions is not None:
             known = [c.value for c in self.conditions.values] if self.conditions else []
@@ -464,6 +473,31 @@ class TableSpec(Frozen):
                         f"(expected one of {metrics})"
                     )
         return self
+
+    def with_groups_from(self, configs: Sequence[Mapping[str, Any]]) -> TableSpec:
+        """The spec with ``groups_from`` expanded into one ``Group`` per value of its key
+        over ``configs`` (the cells' flattened configs, in table order); unchanged without."""
+        key = self.groups_from
+        if key is None:
+            return self
+        values: list[Any] = []
+        for config in configs:
+            value = config.get(key)
+            if not any(type(value) is type(v) and value == v for v in values):
+                values.append(value)
+        groups = []
+        for value in values:
+            text = (
+                "-"
+                if value is None
+                else str(value).lower()
+                if isinstance(value, bool)
+                else str(value)
+            )
+            leaf = key.rsplit(".", 1)[-1]
+            gid = re.sub(r"[^A-Za-z0-9_]+", "_", f"{leaf}_{text}").strip("_")
+            groups.append(Group(id=gid, text=Text(text=text), where={key: value}))
+        return self.model_copy(update={"groups": tuple(groups), "groups_from": None})
 
     @property
     def condition_values(self) -> tuple[ConditionValue, ...]:

@@ -12,6 +12,7 @@ import pytest
 from cops.sweep import Sweep
 from cops.sweep.cells import check_network_options
 from cops.sweep.spec import parse_spec_text
+from cops.tables import build_table
 from tests.helpers.cli import cli_output
 from tests.helpers.specs import ROOT
 
@@ -34,6 +35,9 @@ def test_every_example_validates(text: str) -> None:
     for profile in spec.profiles:
         sweep = Sweep(spec, text=text, profile=profile)
         check_network_options(sweep.configs(), source=f"docs/specs.md {spec.name}")
+        if spec.table is not None:  # the layout fits the cells: each in one row and group
+            table = build_table(spec.table, sweep.cells(), None, seeds=sweep.seeds)
+            assert table.to_markdown()
 
 
 def test_new_writes_a_starter_that_validates(

@@ -308,3 +308,38 @@ def test_the_legend_names_only_the_marks_the_table_shows(labels: list[str], ital
     assert "**Bold**: the best" in text
     assert ("_italic_" in text) is italic, text
     assert (text.count("_2.500_") == 1) is italic, text
+
+
+def test_groups_from_puts_one_axis_across_the_columns() -> None:
+    """``groups_from: KEY`` is the pivot shortcut: the same table as one group per value."""
+    cells = [
+        cell(f"{net} {'ours' if on else 'base'}", network__name=net, loss__contrastive__enabled=on)
+        for net in ("nlspn", "lrru")
+        for on in (False, True)
+    ]
+    rows = [run(c, 0, {"test/all/rmse": 1.0 + i}, trial=i) for i, c in enumerate(cells)]
+    common = {
+        "columns": [{"id": "net", "title": "Network", "key": "network.name"}],
+        "metrics": ["rmse"],
+    }
+    pivot = load_table_spec({**common, "groups_from": "loss.contrastive.enabled"})
+    explicit = load_table_spec(
+        {
+            **common,
+            "groups": [
+                {
+                    "id": "enabled_false",
+                    "text": "false",
+                    "where": {"loss.contrastive.enabled": False},
+                },
+                {"id": "enabled_true", "text": "true", "where": {"loss.contrastive.enabled": True}},
+            ],
+        }
+    )
+    got = build_table(pivot, cells, frame(rows), seeds=[0])
+    want = build_table(explicit, cells, frame(rows), seeds=[0])
+    assert got.to_markdown() == want.to_markdown()
+    assert got.render("csv") == want.render("csv")
+    assert len(_body(got)) == 2  # one row per network, the two variants side by side
+    with pytest.raises(ConfigError, match="groups or groups_from"):
+        load_table_spec({**explicit.model_dump(mode="json"), "groups_from": "network.name"})
