@@ -60,6 +60,10 @@ def table(
         bool, typer.Option("--compare-paper", help="Show the paper's value beside each of ours.")
     ] = False,
     log: LogOpt = False,
+    per_seed: Annotated[
+        bool,
+        typer.Option("--per-seed", help="csv: each seed's value beside the mean (<col>_seed<s>)."),
+    ] = False,
 ) -> None:
     """Render a sweep's table from its tracked runs, in the layout of its table: block."""
     # deferred: as in _load.
@@ -68,9 +72,11 @@ def table(
 
     if fmt not in FORMATS:
         fail(f"--format: unknown format {fmt!r}; expected one of {list(FORMATS)}")
+    if per_seed and fmt != "csv":
+        fail("--per-seed: per-seed values go in the CSV; add --format csv")
     sweep = _load(args, source)
     result = sweep_table(sweep, source=source, compare_paper=compare_paper)
-    text = result.render(fmt)
+    text = result.render(fmt, per_seed=per_seed)
     if out is None:
         typer.echo(text, nl=False)
     else:

@@ -94,6 +94,7 @@ class Entry:
         significant: p_value < the spec's level.
         delta: mean minus the mean of the compared group (``compare_to``), else None.
         paper: the paper's value for this entry (``compare_paper``), else None.
+        seeds: the seed of each value.
     """
 
     values: tuple[float, ...]
@@ -105,10 +106,15 @@ class Entry:
     significant: bool = False
     delta: float | None = None
     paper: float | None = None
+    seeds: tuple[int, ...] = ()  # the seed of each of ``values``
 
     @property
     def n(self) -> int:
         return len(self.values)
+
+    def by_seed(self) -> dict[int, float]:
+        """Each complete seed's value."""
+        return dict(zip(self.seeds, self.values, strict=True))
 
 
 @dataclass
@@ -200,20 +206,21 @@ class Table:
     def to_latex(self, *, standalone: bool = False) -> str:
         return to_latex(self, standalone=standalone)
 
-    def to_csv(self) -> str:
-        return to_csv(self)
+    def to_csv(self, *, per_seed: bool = False) -> str:
+        return to_csv(self, per_seed=per_seed)
 
     def to_frame(self) -> pd.DataFrame:
         return to_frame(self)
 
-    def render(self, fmt: str) -> str:
-        """``fmt`` is ``markdown``, ``latex`` or ``csv``."""
+    def render(self, fmt: str, *, per_seed: bool = False) -> str:
+        """``fmt`` is ``markdown``, ``latex`` or ``csv``; ``per_seed`` adds each seed's value
+        to the CSV (``<col>_seed<s>``)."""
         if fmt == "markdown":
             return self.to_markdown()
         if fmt == "latex":
             return self.to_latex()
         if fmt == "csv":
-            return self.to_csv()
+            return self.to_csv(per_seed=per_seed)
         raise ConfigError(
             f"unknown format {fmt!r}; expected markdown, latex or csv", field="format"
         )
@@ -568,14 +575,19 @@ def build_table(
                 for group, cell in slot.items():
                     for metric in spec.metrics:
                         key = metric_key(condition.value, metric.metric)
-                        values = []
+                        values, done = [], []
                         for seed in seeds:
                             v = _value(collected.complete.get((cell.cell_id, seed)), key)
                             if v is not None:
                                 values.append(v)
+                                done.append(seed)
                         mean, std = mean_std(values)
                         row.entries[(group, metric.metric)] = Entry(
-                            values=tuple(values), expected=len(seeds), mean=mean, std=std
+                            values=tuple(values),
+                            expected=len(seeds),
+                            mean=mean,
+                            std=std,
+                            seeds=tuple(done),
                         )
                 out_rows.append(row)
         blocks.append(Block(label=block_text, units=units, rows=out_rows))

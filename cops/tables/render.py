@@ -477,8 +477,11 @@ def to_latex(table: Table, *, standalone: bool = False) -> str:
 # ---------------------------------------------------------------------------------------------
 
 
-def _records(table: Table) -> tuple[list[str], list[list[Any]], dict[str, int | None]]:
-    """(header, rows of Python values, decimals per column): the CSV layout, unformatted."""
+def _records(
+    table: Table, *, per_seed: bool = False
+) -> tuple[list[str], list[list[Any]], dict[str, int | None]]:
+    """(header, rows of Python values, decimals per column): the CSV layout, unformatted;
+    ``per_seed`` adds each seed's value after a value's mean (``<col>_seed<s>``)."""
     spec = table.spec
     long = spec.csv_layout == "long"
     names = metric_column_names(table)
@@ -499,6 +502,7 @@ def _records(table: Table) -> tuple[list[str], list[list[Any]], dict[str, int | 
         slots.append((group, metric, column))
         extra = [column]
         extra += [f"{column}_std", f"{column}_n"] if multi else []
+        extra += [f"{column}_seed{seed}" for seed in table.seeds] if per_seed else []
         extra += [f"{column}_p"] if tested else []
         extra += [f"{column}_paper", f"{column}_paper_diff"] if table.compare_paper else []
         for name in extra:
@@ -514,6 +518,9 @@ def _records(table: Table) -> tuple[list[str], list[list[Any]], dict[str, int | 
         out: list[Any] = [entry.mean if entry else None]
         if multi:
             out += [entry.std if entry else None, entry.n if entry else 0]
+        if per_seed:
+            known = entry.by_seed() if entry else {}
+            out += [known.get(seed) for seed in table.seeds]
         if tested:
             out += [entry.p_value if entry else None]
         if table.compare_paper:
@@ -543,14 +550,15 @@ def _records(table: Table) -> tuple[list[str], list[list[Any]], dict[str, int | 
     return header, rows, decimals
 
 
-def to_csv(table: Table) -> str:
+def to_csv(table: Table, *, per_seed: bool = False) -> str:
     """The table as CSV in the layout of the paper's CSVs (``cops/paper_tables``).
 
     Key columns hold their CSV text (unset = empty); values are rounded to the metric's
-    decimals; several seeds add ``<col>_std`` and ``<col>_n``, 3+ seeds with a reference add
+    decimals; several seeds add ``<col>_std`` and ``<col>_n``, ``per_seed`` each seed's value
+    (``<col>_seed<s>``, empty for a seed not done), 3+ seeds with a reference add
     ``<col>_p``, and ``compare_paper`` adds ``<col>_paper`` and ``<col>_paper_diff``.
     """
-    header, rows, decimals = _records(table)
+    header, rows, decimals = _records(table, per_seed=per_seed)
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(header)

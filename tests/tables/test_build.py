@@ -343,3 +343,31 @@ def test_groups_from_puts_one_axis_across_the_columns() -> None:
     assert len(_body(got)) == 2  # one row per network, the two variants side by side
     with pytest.raises(ConfigError, match="groups or groups_from"):
         load_table_spec({**explicit.model_dump(mode="json"), "groups_from": "network.name"})
+
+
+def test_the_csv_holds_each_seeds_value_with_per_seed() -> None:
+    rows = _runs({"L_base": [(3.0, 2.0), (5.0, 4.0)], "n=45": [(2.0, 1.0)]})
+    table = build_table(SPEC, CELLS[:2], frame(rows), seeds=[0, 1])
+    plain = table.to_csv().splitlines()
+    assert "rmse_m_seed0" not in plain[0]
+    header, base, n45 = table.to_csv(per_seed=True).splitlines()
+    names = header.split(",")
+    assert names[names.index("rmse_m") : names.index("rmse_m") + 5] == [
+        "rmse_m",
+        "rmse_m_std",
+        "rmse_m_n",
+        "rmse_m_seed0",
+        "rmse_m_seed1",
+    ]
+    fields = dict(zip(names, base.split(","), strict=True))
+    assert (fields["rmse_m"], fields["rmse_m_seed0"], fields["rmse_m_seed1"]) == (
+        "4.000",
+        "3.000",
+        "5.000",
+    )
+    fields = dict(zip(names, n45.split(","), strict=True))
+    assert (fields["rmse_m_n"], fields["rmse_m_seed0"], fields["rmse_m_seed1"]) == (
+        "1",
+        "2.000",
+        "",
+    )
