@@ -60,6 +60,19 @@ def test_the_working_directory_sweeps_folder_comes_before_the_shipped_specs(
     assert line.split()[1] == "./sweeps"
 
 
+def test_specs_shows_a_users_own_table_block(
+    empty_cwd: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, _, err = cli_output(["new", "mine"], capsys)  # a starter with a table: block
+    assert code == 0, err
+    code, out, _ = cli_output(["specs"], capsys)
+    header = out.splitlines()[0].split()
+    row = next(x for x in out.splitlines() if x.startswith("mine ")).split()
+    assert row[header.index("table")] == "own", out
+    shipped = next(x for x in out.splitlines() if x.startswith("ablation_contr ")).split()
+    assert shipped[header.index("table")] == "ablation_contr.csv"
+
+
 def test_an_unknown_spec_name_is_one_line_listing_the_known_ones(
     empty_cwd: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
