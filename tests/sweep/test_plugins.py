@@ -131,6 +131,20 @@ def test_a_network_from_an_installed_package_is_swept_tabled_and_loaded(tmp_path
     assert loaded.returncode == 0, loaded.stderr[-3000:]
     assert loaded.stdout.split("\n")[-2] == "tinyunet (1, 1, 32, 64)", loaded.stdout
 
+    # @best is the best row by its mean over seeds, and says which seed it holds.
+    best = _cmd(
+        env,
+        tmp_path,
+        sys.executable,
+        "-c",
+        "from mlflow import MlflowClient; v = MlflowClient().get_model_version_by_alias("
+        "'own_net-paper', 'best'); print(v.description)",
+    )
+    assert best.returncode == 0, best.stderr[-2000:]
+    assert best.stdout.startswith("@best: ") and "this version holds its best seed, 0" in (
+        best.stdout
+    ), best.stdout
+
     # The package uninstalled: a model that names its network fails in one line.
     shutil.rmtree(site)
     gone = _cmd(
