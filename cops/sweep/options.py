@@ -208,6 +208,23 @@ class StudyRecord:
 
         return UserOverrides(set=dict(self.set), data_roots=dict(self.data_roots))
 
+    def options(
+        self, *, storage: str | None, tracking_uri: str | None, runs_dir: Path | None
+    ) -> SweepOptions:
+        """The ``SweepOptions`` this record was written from, on this host's stores."""
+        return SweepOptions(
+            profile=self.profile,
+            storage=storage,
+            tracking_uri=tracking_uri,
+            runs_dir=runs_dir,
+            heartbeat_interval=self.heartbeat_interval,
+            grace_period=self.grace_period,
+            max_retry=self.max_retry,
+            objective=self.objective,
+            trial_seconds=self.trial_seconds,
+            overrides=self.overrides,
+        )
+
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
 

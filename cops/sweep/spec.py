@@ -72,6 +72,7 @@ __all__ = [
     "load_spec",
     "parse_spec",
     "parse_spec_text",
+    "read_spec",
     "resolve_spec_path",
     "spec_folders",
     "spec_hash",
@@ -463,12 +464,17 @@ def parse_spec(raw: Any, *, source: str = "spec") -> SweepSpec:
 
 def load_spec(path: str | Path) -> SweepSpec:
     """Read and validate a spec YAML file (safe loader); errors name the file and field."""
+    return read_spec(path)[0]
+
+
+def read_spec(path: str | Path) -> tuple[SweepSpec, str]:
+    """``load_spec``, with the file's text (what a study records)."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as exc:
         raise SpecError(f"cannot read ({exc.strerror or exc})", source=str(path)) from None
-    return parse_spec_text(text, source=str(path))
+    return parse_spec_text(text, source=str(path)), text
 
 
 def parse_spec_text(text: str, *, source: str = "spec") -> SweepSpec:

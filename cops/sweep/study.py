@@ -48,6 +48,7 @@ from cops.sweep.spec import (
     ChoiceParam,
     SweepSpec,
     parse_spec_text,
+    read_spec,
     resolve_spec_path,
     spec_hash,
 )
@@ -155,11 +156,8 @@ class Sweep:
         directory's ``sweeps/`` and then among the specs shipped with ``cops``.
         """
         path = resolve_spec_path(spec_path)
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            raise SpecError(f"cannot read ({exc.strerror or exc})", source=str(path)) from None
-        return cls(parse_spec_text(text, source=str(path)), path=path, text=text, **options)
+        spec, text = read_spec(path)
+        return cls(spec, path=path, text=text, **options)
 
     @classmethod
     def from_study(
@@ -194,18 +192,7 @@ class Sweep:
         sweep = cls(
             spec,
             text=record.spec_text,
-            options=SweepOptions(
-                profile=record.profile,
-                storage=url,
-                tracking_uri=tracking,
-                runs_dir=folder,
-                heartbeat_interval=record.heartbeat_interval,
-                grace_period=record.grace_period,
-                max_retry=record.max_retry,
-                objective=record.objective,
-                trial_seconds=record.trial_seconds,
-                overrides=record.overrides,
-            ),
+            options=record.options(storage=url, tracking_uri=tracking, runs_dir=folder),
         )
         sweep.source = f"{spec.name} ({where})"
         sweep.workdir = Path(record.workdir)

@@ -20,7 +20,7 @@ from cops.errors import ConfigError
 from cops.networks import build_network, register_network
 from cops.testing import check_network
 from tests.helpers.services import BIN
-from tests.helpers.specs import ROOT, write_spec
+from tests.helpers.specs import ROOT, fit_spec, write_spec
 
 PLUGIN = ROOT / "tests" / "plugins" / "cops_tinyunet"
 
@@ -42,41 +42,29 @@ def _install(site: Path) -> None:
 
 
 def _spec(root: Path) -> dict:
-    return {
-        "name": "own_net",
-        "base": {
-            "preset": "synthetic",
-            "overrides": {
-                "network.size": "tiny",
-                "data.root": str(root / "synthetic-ms2"),
-                "data.synthesize": {"preset": "ms2", "frames": 20, "size": [32, 64], "seed": 0},
-                "data.num_workers": 0,
-                "trainer.max_epochs": 1,
-                "trainer.limit_train_batches": 2,
-                "trainer.limit_val_batches": 1,
-                "trainer.limit_test_batches": 1,
-            },
-        },
-        "cells": [
-            {"label": "TinyUNet", "overrides": {"network.name": "tinyunet"}},
-            {"label": "NLSPN", "overrides": {"network.name": "nlspn"}},
+    """``fit_spec``'s tiny real fit, with two cells: the package's network against NLSPN."""
+    spec = fit_spec(root)
+    spec["name"] = "own_net"
+    spec["base"]["overrides"].update(
+        {"network.size": "tiny", "data.num_workers": 0, "trainer.max_epochs": 1}
+    )
+    spec["cells"] = [
+        {"label": "TinyUNet", "overrides": {"network.name": "tinyunet"}},
+        {"label": "NLSPN", "overrides": {"network.name": "nlspn"}},
+    ]
+    spec["table"] = {
+        "caption": "A network of one's own against NLSPN.",
+        "columns": [
+            {
+                "id": "net",
+                "title": "Network",
+                "key": "network.name",
+                "values": {"tinyunet": "TinyUNet", "nlspn": "NLSPN"},
+            }
         ],
-        "seeds": [0],
-        "objective": {"metric": "test/all/rmse"},
-        "profiles": {"paper": {}},
-        "table": {
-            "caption": "A network of one's own against NLSPN.",
-            "columns": [
-                {
-                    "id": "net",
-                    "title": "Network",
-                    "key": "network.name",
-                    "values": {"tinyunet": "TinyUNet", "nlspn": "NLSPN"},
-                }
-            ],
-            "metrics": ["rmse", "mae"],
-        },
+        "metrics": ["rmse", "mae"],
     }
+    return spec
 
 
 def _cmd(env: dict[str, str], cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
