@@ -135,6 +135,8 @@ def json_hash(data: Any, *, length: int = 12) -> str:
 
 def mask_url(url: str) -> str:
     """The URL with any password replaced by ``***``, for printing."""
+    if "@" not in url:  # no user:password@ part; and a refused URL need not load SQLAlchemy
+        return url
     try:
         from sqlalchemy.engine import make_url
 

@@ -6,8 +6,9 @@ a table spec or the CLI can name a metric or a tag without importing torch or Op
 
 **Vocabulary.** ``METRIC_NAMES`` and ``METRIC_DIRECTIONS`` (the one table of whether a logged
 quantity is minimised or maximised, read by Optuna's study direction and the tables' best
-marks), ``CONDITIONS`` and ``DATASET_CONDITIONS``, ``DATASETS``, ``MODALITIES`` and
-``NETWORK_NAMES`` (the registry in ``cops.networks`` is checked against it).
+marks), ``CONDITIONS`` and ``DATASET_CONDITIONS``, ``DATASETS`` and ``DATASET_TEST_SPLITS``,
+``MODALITIES``, and ``NETWORK_NAMES`` with ``NETWORK_BUILDERS`` (the registry in
+``cops.networks`` is checked against them).
 
 **Records.** Every tracked trial is identifiable without the sweep process: its MLflow run
 carries the ``TAG_*`` tags below, and its Optuna trial carries the same facts in user attrs. A
@@ -28,11 +29,13 @@ __all__ = [
     "CONDITIONS",
     "DATASETS",
     "DATASET_CONDITIONS",
+    "DATASET_TEST_SPLITS",
     "METRIC_DIRECTIONS",
     "METRIC_NAMES",
     "METRIC_TITLES",
     "METRIC_UNITS",
     "MODALITIES",
+    "NETWORK_BUILDERS",
     "NETWORK_NAMES",
     "OUTCOME_ATTRS",
     "RUN_STATES",
@@ -103,21 +106,31 @@ DATASET_CONDITIONS: dict[str, tuple[str, ...]] = {
     "vivid": ("bright", "dark"),
 }
 DATASETS: tuple[str, ...] = tuple(DATASET_CONDITIONS)
+#: Each dataset's test splits in table order, one per condition (``test_night``): those of
+#: ``cops.data.registry.DATASET_INFO``, here for the checks that must not import the loaders.
+DATASET_TEST_SPLITS: dict[str, tuple[str, ...]] = {
+    name: tuple(f"test_{c}" for c in conditions) for name, conditions in DATASET_CONDITIONS.items()
+}
 #: Every test condition a dataset can report, in table order.
 CONDITIONS: tuple[str, ...] = tuple(c for cs in DATASET_CONDITIONS.values() for c in cs)
 #: The image a network sees beside the LiDAR.
 MODALITIES: tuple[str, ...] = ("thermal", "rgb")
+#: The built-in networks' builders, addressed as an entry point addresses one
+#: (``module:function``): ``cops.networks.NETWORKS`` holds exactly these, and a spec's
+#: ``network.options`` are checked against their signatures read from these modules' sources
+#: (``cops._signature``), without importing torch.
+NETWORK_BUILDERS: dict[str, str] = {
+    "bpnet": "cops.networks.bpnet:build_bpnet",
+    "completionformer": "cops.networks.completionformer:build_completionformer",
+    "cspn": "cops.networks.cspn:build_cspn",
+    "dyspn": "cops.networks.dyspn:build_dyspn",
+    "guidenet": "cops.networks.guidenet:build_guidenet",
+    "lrru": "cops.networks.lrru:build_lrru",
+    "nlspn": "cops.networks.nlspn:build_nlspn",
+    "s2d": "cops.networks.s2d:build_s2d",
+}
 #: The registered networks (``cops.networks.NETWORKS`` has exactly these keys).
-NETWORK_NAMES: tuple[str, ...] = (
-    "bpnet",
-    "completionformer",
-    "cspn",
-    "dyspn",
-    "guidenet",
-    "lrru",
-    "nlspn",
-    "s2d",
-)
+NETWORK_NAMES: tuple[str, ...] = tuple(sorted(NETWORK_BUILDERS))
 
 # ---------------------------------------------------------------------------------------------
 # records: MLflow tags, Optuna attrs, results columns

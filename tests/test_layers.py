@@ -3,7 +3,8 @@
 The map (lowest first)::
 
     0  errors, schema, _util,          names, errors and helpers; import nothing of cops
-       plugins                         (plugins: the names of other packages' networks)
+       _signature, plugins             (plugins: the names of other packages' networks;
+                                       _signature: a builder's options, read from its source)
     1  config                          typed configs
     2  data, networks, losses,          the method
        metrics, viz
@@ -22,6 +23,7 @@ dependency, and says so in a ``# deferred: ...`` comment above it in the same fu
 from __future__ import annotations
 
 import ast
+import os
 import subprocess
 import sys
 import typing
@@ -30,10 +32,13 @@ from pathlib import Path
 
 import pytest
 
+from tests.helpers.plugins import install_plugin
+from tests.helpers.specs import tiny_spec, write_spec
+
 PACKAGE = Path(__file__).resolve().parents[1] / "cops"
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("cops.errors", "cops.schema", "cops._util", "cops.plugins"),
+    ("cops.errors", "cops.schema", "cops._util", "cops._signature", "cops.plugins"),
     ("cops.config",),
     ("cops.data", "cops.networks", "cops.losses", "cops.metrics", "cops.viz"),
     (
@@ -194,6 +199,8 @@ print(",".join(heavy))
         # Names and errors are for everyone: nothing heavy behind them.
         ("cops.schema", ("torch", "pydantic", "optuna", "cops.config")),
         ("cops.errors", ("torch", "pydantic", "optuna")),
+        # A network's options are checked from its builder's source: nothing of the networks.
+        ("cops.plugins", ("torch", "pydantic", "optuna", "cops.networks", "cops.config")),
         # A loss or a metric names the batch contract, not the loaders and the renderer.
         ("cops.losses", ("cv2", "cops.data.ms2", "cops.data.synth", "cops.data.registry")),
         ("cops.metrics", ("cv2", "cops.data.ms2", "cops.data.synth", "lightning")),
@@ -232,6 +239,101 @@ def test_light_modules_stay_light(module: str, forbidden: tuple[str, ...]) -> No
     assert out.stdout.strip() == "", f"import {module} loaded {out.stdout.strip()}"
 
 
+_REFUSAL = """
+import atexit, sys
+atexit.register(lambda: print("loaded:" + ",".join(m for m in {forbidden!r} if m in sys.modules)))
+sys.argv = ["cops-sweep", *{args!r}]
+from cops.cli import main
+main()
+"""
+
+#: What a command refused before any work leaves unloaded: torch and Lightning (seconds),
+#: Optuna (numpy with it), the network modules, the loaders, the user's network package.
+_UNLOADED = (
+    "torch",
+    "lightning",
+    "optuna",
+    "cops.networks",
+    "cops.data.registry",
+    "cops_tinyunet",
+)
+
+
+def _refused(cwd: Path, *args: str, pythonpath: Path | None = None) -> tuple[list[str], str]:
+    """``cops-sweep ARGS`` in a folder without data or stores: its error lines, and what
+    of ``_UNLOADED`` it had imported when it exited 2."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("COPS_", "MLFLOW_"))}
+    env["HOME"] = str(cwd)
+    if pythonpath is not None:
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(pythonpath), env.get("PYTHONPATH")]))
+    code = _REFUSAL.format(forbidden=_UNLOADED, args=args)
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=cwd, env=env, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 2, out.stderr[-2000:]
+    errors = [line for line in out.stderr.splitlines() if line.startswith("error: ")]
+    return errors, out.stdout.strip().splitlines()[-1].removeprefix("loaded:")
+
+
+_BAD_OPTION = ("--set", "network.options.depth=3")
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        # The paper profile without its data (issue 26: 4.9 s, of which 3.4 s torch).
+        pytest.param(
+            ("run", "ablation_contr.yaml"), "data.root: data/MS2 does not exist", id="no-data"
+        ),
+        pytest.param(
+            ("validate", "ablation_contr", "--preflight"),
+            "data.root: data/MS2 does not exist",
+            id="validate-no-data",
+        ),
+        # An option the network's builder does not take, read from its source.
+        pytest.param(
+            ("run", "ablation_contr", *_BAD_OPTION),
+            "network nlspn has no option 'depth'",
+            id="bad-option",
+        ),
+        pytest.param(
+            ("validate", "ablation_contr", *_BAD_OPTION),
+            "network nlspn has no option 'depth'",
+            id="validate-bad-option",
+        ),
+        pytest.param(("run", "no_such_spec"), "no such spec file", id="no-spec"),
+        pytest.param(
+            ("run", "ablation_contr", "--storage", "bogus://x"), "storage: 'bogus://x'", id="url"
+        ),
+        pytest.param(
+            ("run", "ablation_contr", "--tracking-uri", "bogus://x"),
+            "tracking-uri: 'bogus://x'",
+            id="uri",
+        ),
+    ],
+)
+def test_a_refusal_before_any_work_imports_nothing_heavy(
+    tmp_path: Path, args: tuple[str, ...], expected: str
+) -> None:
+    errors, loaded = _refused(tmp_path, *args)
+    assert any(expected in line for line in errors), errors
+    assert loaded == "", f"cops-sweep {' '.join(args)} loaded {loaded} to refuse"
+
+
+def test_a_plugin_networks_options_are_refused_without_importing_it(tmp_path: Path) -> None:
+    site = install_plugin(tmp_path / "site")
+    spec = tiny_spec("own_net")
+    spec["base"]["overrides"]["network.name"] = "tinyunet"
+    path = write_spec(tmp_path / "own_net.yaml", spec)
+    for command in ("validate", "run"):
+        errors, loaded = _refused(tmp_path, command, str(path), *_BAD_OPTION, pythonpath=site)
+        assert any(
+            "network tinyunet has no option 'depth'; expected one of ['max_depth']" in e
+            for e in errors
+        ), errors
+        assert loaded == "", f"cops-sweep {command} loaded {loaded} to refuse"
+
+
 def test_the_vocabulary_matches_the_registries_and_configs() -> None:
     from cops import schema
     from cops.config import DataConfig, SynthSpec
@@ -242,6 +344,7 @@ def test_the_vocabulary_matches_the_registries_and_configs() -> None:
     assert tuple(DATASETS) == schema.DATASETS
     for name, info in DATASET_INFO.items():
         assert tuple(c for _, c in info.test_splits) == schema.DATASET_CONDITIONS[name]
+        assert info.test_split_names == schema.DATASET_TEST_SPLITS[name]
     fields = DataConfig.model_fields
     assert typing.get_args(fields["dataset"].annotation) == schema.DATASETS
     assert typing.get_args(fields["modality"].annotation) == schema.MODALITIES

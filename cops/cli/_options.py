@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from cops.cli._common import fail
+from cops.cli._quiet import quiet_libraries
 
 if TYPE_CHECKING:
     from cops.sweep import Sweep
@@ -109,7 +110,7 @@ class SweepArgs:
         # deferred: the sweep service's models and SQL helpers (~150 ms) stay out of --help.
         from cops.sweep import Sweep
 
-        _quiet_libraries()
+        quiet_libraries()  # Optuna's INFO lines, once it is imported (not for this)
         if self.spec is not None:
             sweep = Sweep.load(self.spec, options=self.options)
             if self.study is not None and self.study != sweep.name:
@@ -169,16 +170,6 @@ class SweepArgs:
 def _flag(name: str) -> str:
     info = _declared()[name][1]
     return str(info.default)  # typer keeps the first declaration in ``default``
-
-
-def _quiet_libraries() -> None:
-    """Keep Optuna's and MLflow's INFO lines ("A new study created in RDB", "Creating initial
-    MLflow database tables") out of the commands' output, which reports progress itself; their
-    warnings still show. ``MLFLOW_LOGGING_LEVEL`` set by the user wins, and workers inherit it."""
-    os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
-    import optuna
-
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
 
 
 def user_overrides(data_root: list[str] | None, sets: list[str] | None) -> UserOverrides:

@@ -17,12 +17,12 @@ from ImageNet weights take ``pretrained: PATH``, a local torchvision / timm ResN
 
 from __future__ import annotations
 
-import inspect
 import re
 from collections.abc import Callable, Iterable
 from typing import Any
 
 from cops import plugins, schema
+from cops._signature import live_options
 from cops.errors import ConfigError
 from cops.networks.base import DepthNetwork, NetOutput
 from cops.networks.bpnet import build_bpnet
@@ -63,6 +63,10 @@ NETWORKS: dict[str, Callable[..., DepthNetwork]] = {
 
 if tuple(sorted(NETWORKS)) != schema.NETWORK_NAMES:  # pragma: no cover - a developer's slip
     raise ImportError(f"cops.schema.NETWORK_NAMES must list exactly {sorted(NETWORKS)}")
+# The addresses the spec checks read each builder's signature from (cops._signature).
+_ADDRESSES = {name: f"{b.__module__}:{b.__qualname__}" for name, b in NETWORKS.items()}
+if _ADDRESSES != schema.NETWORK_BUILDERS:  # pragma: no cover - a developer's slip
+    raise ImportError(f"cops.schema.NETWORK_BUILDERS must be exactly {_ADDRESSES}")
 
 
 _NAME = re.compile(r"^[a-z][a-z0-9_]*$")
@@ -105,20 +109,11 @@ def network_builder(name: str) -> Callable[..., DepthNetwork]:
 def unknown_option(name: str, options: Iterable[str]) -> ConfigError | None:
     """The error for the first option that network ``name``'s builder does not take, or None.
 
-    Only names are checked, without building anything (some networks take seconds to
-    construct), so ``cops-sweep validate`` refuses an unknown option before any trial runs.
+    Only names are checked, against the builder itself (``inspect.signature``): the rule of
+    ``cops.plugins.unknown_option``, which the spec checks use to read it from the builder's
+    source instead, without importing it.
     """
-    params = inspect.signature(network_builder(name)).parameters
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
-        return None
-    accepted = sorted(p for p in params if p != "size")
-    unknown = sorted(set(options) - set(accepted))
-    if not unknown:
-        return None
-    return ConfigError(
-        f"network {name} has no option {unknown[0]!r}; expected one of {accepted}",
-        field=f"network.options.{unknown[0]}",
-    )
+    return live_options(network_builder(name)).unknown(name, options)
 
 
 def build_network(name: str, *, size: str = "paper", **options: Any) -> DepthNetwork:

@@ -19,7 +19,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from cops import schema
+from cops import plugins, schema
 from cops._util import json_hash
 from cops.config import TrainConfig, config_hash, flatten, resolve_config
 from cops.errors import ConfigError, SpecError
@@ -297,20 +297,18 @@ def resolve_cells(
 def check_network_options(configs: Iterable[TrainConfig], *, source: str) -> None:
     """Check each config's ``network.options`` against its builder's keyword arguments.
 
-    The same rule as ``cops.networks.build_network``, without building anything: an unknown
-    option fails ``validate`` instead of a trial. Option *values* are checked when the
-    network is built, in the trial.
+    The same rule as ``cops.networks.build_network``, without building or importing anything:
+    the signatures are read from the builders' sources (``cops.plugins.unknown_option``), so
+    an unknown option fails ``validate`` and ``run`` at once instead of a trial, and without
+    torch's import. Option *values* are checked when the network is built, in the trial.
     """
-    # deferred: cops.networks imports torch; the coordinator and the queries never need it.
-    from cops.networks import unknown_option
-
     seen: set[str] = set()
     for cfg in configs:
         key = json.dumps([cfg.network.name, sorted(cfg.network.options)])
         if key in seen:
             continue
         seen.add(key)
-        error = unknown_option(cfg.network.name, cfg.network.options)
+        error = plugins.unknown_option(cfg.network.name, cfg.network.options)
         if error is not None:
             raise SpecError(error.detail, source=source, field=error.field)
 

@@ -210,12 +210,14 @@ def run_sweep(
     if changes:
         sweep = sweep.with_options(**changes)
     sweep.check()
-    local = slurm is None and workers != 0
-    devices = plan_gpus(workers, gpus=gpus, per_trial=gpus_per_trial) if local else None
     if gpus_per_trial > 1:
         _check_ddp(sweep, gpus_per_trial)
     if sweep.options.objective == "fit":  # what training reads; trivial reads nothing
         check_preflight(sweep)
+    # After the preflight: counting the GPUs imports torch, which a run refused for its data
+    # (no data root, no pretrained file) would pay for nothing.
+    local = slurm is None and workers != 0
+    devices = plan_gpus(workers, gpus=gpus, per_trial=gpus_per_trial) if local else None
     study = sweep.study(create=True)
     assert study is not None
     existing = {t.number: t.state for t in study.get_trials(deepcopy=False)}

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
+from cops import schema
 from cops.config import PRETRAINED_DIR_VAR, DataConfig, SynthSpec, TrainConfig, needs_pseudo
 from cops.errors import CopsError
 
@@ -209,10 +210,9 @@ class _Checker:
 
     def served_splits(self, data: DataConfig) -> list[str]:
         """train, val and the configured test splits that exist (a bad name is a problem)."""
-        # deferred: the registry imports the loaders (torch, OpenCV).
-        from cops.data.registry import DATASET_INFO
-
-        valid = DATASET_INFO[data.dataset].test_split_names
+        # The vocabulary's names, not the registry's: a run refused here (no data) must not
+        # pay for importing the loaders (torch, OpenCV).
+        valid = schema.DATASET_TEST_SPLITS[data.dataset]
         wanted = tuple(data.test_splits) if data.test_splits is not None else valid
         bad = [s for s in wanted if s not in valid]
         if bad or not wanted:

@@ -13,4 +13,5 @@ from here, never from a ``conftest.py`` or another ``test_*.py`` (``tests/test_l
 - ``trained``: one really trained model (a sweep trial), shared by the evaluation and
   prediction tests.
 - ``ui``: the browser tests' stores and servers (``mlflow ui``, ``optuna-dashboard``).
+- ``plugins``: the example network package, installed into a site folder as pip would.
 """

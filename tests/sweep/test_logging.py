@@ -95,3 +95,21 @@ def test_a_coordinated_worker_logs_with_timestamps(
     assert len(done) == 2, log
     pattern = rf"^{TIMESTAMP} INFO cops\.sweep\.worker: trial \d+ '[^']+' seed 0: COMPLETE in"
     assert all(re.match(pattern, line) for line in done), done
+
+
+def test_optuna_is_quieted_once_it_is_imported_and_not_imported_for_it() -> None:
+    """The commands keep Optuna's INFO lines out (``cops.cli._quiet``) without importing it:
+    a command refused before any work does not pay for Optuna and numpy."""
+    code = (
+        "import sys\n"
+        "from cops.cli._quiet import quiet_libraries\n"
+        "quiet_libraries(); quiet_libraries()\n"
+        "print('optuna' in sys.modules)\n"
+        "import optuna\n"
+        "optuna.create_study()\n"
+        "print(optuna.logging.get_verbosity(), type(optuna.__spec__.loader).__name__)\n"
+        "print(sum(type(f).__name__ == '_AfterImport' for f in sys.meta_path))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", str(logging.WARNING), "SourceFileLoader", "0"]
+    assert "A new study created" not in out.stderr, out.stderr

@@ -10,7 +10,6 @@ import os
 import shutil
 import subprocess
 import sys
-import tomllib
 from pathlib import Path
 
 import pytest
@@ -19,26 +18,9 @@ from cops import plugins
 from cops.errors import ConfigError
 from cops.networks import build_network, register_network
 from cops.testing import check_network
+from tests.helpers.plugins import PLUGIN, install_plugin
 from tests.helpers.services import BIN
-from tests.helpers.specs import ROOT, fit_spec, write_spec
-
-PLUGIN = ROOT / "tests" / "plugins" / "cops_tinyunet"
-
-
-def _install(site: Path) -> None:
-    """The package as pip leaves it in ``site``: a ``.dist-info`` with its entry points."""
-    project = tomllib.loads((PLUGIN / "pyproject.toml").read_text())["project"]
-    dist = site / f"cops_tinyunet-{project['version']}.dist-info"
-    dist.mkdir(parents=True)
-    (dist / "METADATA").write_text(
-        f"Metadata-Version: 2.1\nName: {project['name']}\nVersion: {project['version']}\n"
-    )
-    lines = []
-    for group, points in project["entry-points"].items():
-        lines.append(f"[{group}]")
-        lines += [f"{name} = {target}" for name, target in points.items()]
-    (dist / "entry_points.txt").write_text("\n".join(lines) + "\n")
-    shutil.copytree(PLUGIN / "src" / "cops_tinyunet", site / "cops_tinyunet")
+from tests.helpers.specs import fit_spec, write_spec
 
 
 def _spec(root: Path) -> dict:
@@ -75,7 +57,7 @@ def _cmd(env: dict[str, str], cwd: Path, *args: str) -> subprocess.CompletedProc
 
 def test_a_network_from_an_installed_package_is_swept_tabled_and_loaded(tmp_path: Path) -> None:
     site = tmp_path / "site"
-    _install(site)
+    install_plugin(site)
     env = {k: v for k, v in os.environ.items() if not k.startswith(("COPS_", "MLFLOW_"))}
     env.update(
         PYTHONPATH=str(site),
