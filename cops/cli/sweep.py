@@ -544,38 +544,58 @@ def ui(
     dashboard_port: Annotated[
         int, typer.Option(min=1, max=65535, help="optuna-dashboard's port.")
     ] = schema.DASHBOARD_PORT,
+    mlflow_ui_url: Annotated[
+        str | None,
+        typer.Option(
+            envvar="COPS_MLFLOW_UI_URL",
+            help="The address browsers reach MLflow's UI at, which the notes' links use (a "
+            "proxy, a remote host); default: where this serves it, or the tracking server.",
+            show_default=False,
+        ),
+    ] = None,
 ) -> None:
     """Open the runs folder's studies in MLflow's UI and optuna-dashboard (Ctrl-C stops both).
 
     A runs folder that was moved or copied has its artifact locations pointed at its own
-    mlartifacts/ first, so every artifact view works from where it is now.
+    mlartifacts/ first, so every artifact view works from where it is now; the notes' links
+    into MLflow's UI are pointed at the address it is served at (docs/ui.md).
     """
     # deferred: as in _sweep.
+    from cops.sweep import ui as serve
     from cops.sweep.storage import default_runs_dir, default_storage_url
     from cops.sweep.tracking import default_tracking_uri
-    from cops.sweep.ui import interrupt_on_sigterm, start_uis, stop, wait_ready, watch
 
     opts = args.options
     folder = opts.runs_dir or default_runs_dir()
-    interrupt_on_sigterm()
-    uis = start_uis(
-        storage=opts.storage or default_storage_url(folder),
-        tracking_uri=opts.tracking_uri or default_tracking_uri(folder),
+    storage = opts.storage or default_storage_url(folder)
+    tracking_uri = opts.tracking_uri or default_tracking_uri(folder)
+    base = serve.link_base(tracking_uri, host=host, port=mlflow_port, url=mlflow_ui_url)
+    serve.interrupt_on_sigterm()
+    uis = serve.start_uis(
+        storage=storage,
+        tracking_uri=tracking_uri,
         log_dir=folder / "logs",
         host=host,
         mlflow_port=mlflow_port,
         dashboard_port=dashboard_port,
     )
+    mlflow, dashboard = uis  # MLflow's UI (or the tracking server), then the dashboard
     try:
-        wait_ready(uis)
         for one in uis:
-            typer.echo(f"{one.name}: {one.url}")
+            typer.echo(f"{one.name}: " + (one.url if one.proc is None else serve.starting(one)))
+        serve.wait_ready([dashboard])  # the storage reads: point its notes' links at MLflow
+        if serve.point_notes(storage, base):
+            typer.echo(f"notes: their MLflow links now start with {base}")
+        typer.echo(f"{dashboard.name}: {dashboard.url}")
+        if mlflow.proc is not None:
+            serve.wait_ready([mlflow])
+            typer.echo(f"{mlflow.name}: {mlflow.url}")
         typer.echo("Ctrl-C stops them.")
-        fail(watch(uis).failure(), code=1)  # watch returns only when a UI has exited
+        fail(serve.watch(uis).failure(), code=1)  # watch returns only when a UI has exited
     except KeyboardInterrupt:
         pass
     finally:
-        stop(uis)
+        serve.stop(uis)
     typer.echo("stopped " + " and ".join(u.name for u in uis if u.proc is not None))
 
 

@@ -6,8 +6,11 @@ and the spec's pruner, with every option pinned (Optuna's defaults changed acros
 
 **As optuna-dashboard shows a study.** The study is given its metric's name
 (``set_metric_names``), its scalar facts as user attrs (``study_attrs``), and a note
-(``optuna_dashboard.save_note``) with the spec, its cells and, once published, the table and
-a link to the MLflow parent run (``study_note``). A grid trial records the sweep's varied axes
+(``optuna_dashboard.save_note``) with the spec, its cells and, once published, the table,
+cops's importance of each axis and a link to the MLflow parent run (``study_note``). The
+notes' links into MLflow's UI start with the base recorded in the study system attr
+``cops:mlflow_ui``; ``relink_notes`` points them at another one (``cops-sweep ui`` does, at
+the address it serves MLflow on). A grid trial records the sweep's varied axes
 (``grid_axes``) as real Optuna params when their value space can grow without breaking the
 study: numbers as an int or float range (Optuna accepts a later trial with a wider range), and
 booleans as the choice ``(False, True)``, which cannot grow. Any other axis (a string, a
@@ -17,9 +20,11 @@ later adds a value would fail every new trial; those become flat ``axis:<key>`` 
 
 from __future__ import annotations
 
+import hashlib
 import json
+import re
 import warnings
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 from cops import schema
@@ -37,6 +42,7 @@ __all__ = [
     "make_sampler",
     "open_study",
     "record_axes",
+    "relink_notes",
     "study_attrs",
     "study_note",
     "write_note",
@@ -201,7 +207,7 @@ def record_axes(sweep: Sweep, trial: optuna.Trial, flat: Mapping[str, Any]) -> N
     trial's ``fixed_params`` hold only its cell's own overrides).
     """
     storage, trial_id = trial.storage, trial._trial_id
-    for key, dist in grid_axes(sweep).items():
+    for key, dist in sweep.grid_axes.items():
         value = flat.get(key)
         if value is None:
             continue
@@ -221,8 +227,6 @@ def write_note(study_or_trial: optuna.Study | optuna.Trial, body: str) -> bool:
     plot), paid by every worker and command that opens the study. A note the user edited
     in the dashboard stays until cops's own text for it changes.
     """
-    import hashlib
-
     import optuna
 
     if isinstance(study_or_trial, optuna.Study):
@@ -230,8 +234,8 @@ def write_note(study_or_trial: optuna.Study | optuna.Trial, body: str) -> bool:
     else:
         storage, study_id = study_or_trial.storage, study_or_trial.study._study_id
         trial_id = study_or_trial._trial_id
-    key = "cops:note_sha256" if trial_id is None else f"cops:{trial_id}:note_sha256"
-    digest = hashlib.sha256(body.encode()).hexdigest()
+    key = _digest_key(trial_id)
+    digest = _sha256(body)
     if storage.get_study_system_attrs(study_id).get(key) == digest:
         return False
     from optuna_dashboard import get_note, save_note
@@ -240,6 +244,57 @@ def write_note(study_or_trial: optuna.Study | optuna.Trial, body: str) -> bool:
     if written:
         save_note(study_or_trial, body)
     storage.set_study_system_attr(study_id, key, digest)
+    return written
+
+
+def _digest_key(trial_id: int | None) -> str:
+    return "cops:note_sha256" if trial_id is None else f"cops:{trial_id}:note_sha256"
+
+
+def _sha256(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+#: The study system attr holding the base URL of MLflow's UI that the notes link to.
+LINK_BASE_ATTR = "cops:mlflow_ui"
+#: A link into MLflow's UI as the notes write it: the base is what stands before ``/#/``.
+_MLFLOW_LINK = re.compile(r"https?://[^\s()<>\[\]\"']+?(?=/#/experiments/)")
+_TRIAL_DIGEST = re.compile(r"cops:(\d+):note_sha256")
+
+
+def relink(text: str, base: str) -> str:
+    """``text`` with the base of every link into MLflow's UI replaced by ``base``."""
+    return _MLFLOW_LINK.sub(lambda _: base.rstrip("/"), text)
+
+
+def relink_notes(study: optuna.Study, base: str) -> int:
+    """Point the MLflow links of the notes cops wrote on ``study`` (its own and its trials')
+    at ``base``; the number of notes rewritten.
+
+    One read when the study's notes already link to ``base`` (``LINK_BASE_ATTR``). A note
+    the user edited in the dashboard (its text is not the one cops last wrote) is left as
+    it is. The notes of a study published before links had a recorded base are rewritten
+    too: whatever base their links have is replaced.
+    """
+    import optuna
+
+    storage, study_id = study._storage, study._study_id
+    base = base.rstrip("/")
+    attrs = storage.get_study_system_attrs(study_id)
+    if attrs.get(LINK_BASE_ATTR) == base:
+        return 0
+    trial_ids: list[int | None] = [None] if _digest_key(None) in attrs else []
+    trial_ids += sorted(int(m[1]) for k in attrs if (m := _TRIAL_DIGEST.fullmatch(k)))
+    written = 0
+    if trial_ids:
+        from optuna_dashboard import get_note  # ~2 s of imports (scikit-learn): only on use
+    for trial_id in trial_ids:
+        target = study if trial_id is None else optuna.Trial(study, trial_id)
+        text = get_note(target)
+        if _sha256(text) != attrs[_digest_key(trial_id)]:
+            continue  # edited by hand in the dashboard: the user's text stays
+        written += write_note(target, relink(text, base))
+    storage.set_study_system_attr(study_id, LINK_BASE_ATTR, base)
     return written
 
 
@@ -256,16 +311,86 @@ def overrides_text(overrides: Mapping[str, Any]) -> str:
     )
 
 
+def _grid_reading(
+    sweep: Sweep, importance_markdown: str | None, trials: Sequence[tuple[int, str, Any, str]]
+) -> list[str]:
+    """The grid's sections of the study note: its axes and importance, how to read the
+    dashboard's plots on a grid, and its cells with the trials of each."""
+    axes = grid_axes(sweep)
+    params = [k for k, d in axes.items() if d is not None]
+    flat = [k for k, d in axes.items() if d is None]
+    lines = []
+    if importance_markdown:
+        lines += [
+            "## Importance of each axis",
+            "",
+            "cops's own figure: a one-way ANOVA of the objective per axis, the seeds as "
+            "replicates (docs/ui.md). The dashboard's *Hyperparameter Importance* panel "
+            "misleads on a grid: it scores an axis by where the best tenth of the trials lie "
+            "on it (PED-ANOVA), among the trials that set it, so with a few trials it judges "
+            "by the single best one, and an axis the best trial leaves unset (`-`) scores 0 "
+            "however much its values move the objective.",
+            "",
+            importance_markdown.strip(),
+            "",
+        ]
+    lines += [
+        "## How to read this study",
+        "",
+        "A grid is not an optimisation: the history plot's best-so-far line only shows the "
+        "best cell met so far in enqueue order.",
+        "",
+        "Varied axes recorded as params (plots): "
+        + (", ".join(f"`{k}`" for k in params) or "none")
+        + ".",
+    ]
+    if flat:
+        lines.append(
+            f"Recorded as `{schema.ATTR_AXIS_PREFIX}<key>` user attrs (not plottable): "
+            + ", ".join(f"`{k}`" for k in flat)
+            + "."
+        )
+    lines += [
+        "A cell that leaves an axis unset (null) has no param for it, and the plots drop it "
+        "from that axis: *Parallel coordinates* leaves out every trial without a ticked axis; "
+        "*Contour* interpolates a surface between the few cells there are (a boolean against "
+        "a number included), so read only its points; *Slice* shades points by trial number, "
+        "the first trials near white.",
+        "",
+        "The plots name a point by its trial number (hover over it) and its params, not by "
+        "its cell: the **trials** column of the table below gives the trial numbers of each "
+        "cell, and *Trials (List)* shows each trial's `label` among its user attributes.",
+        "",
+        "## Cells",
+        "",
+        "| label | cell | trials (seed) | overrides |",
+        "| --- | --- | --- | --- |",
+    ]
+    by_cell: dict[str, list[str]] = {}
+    for number, cell, seed, state in sorted(trials, key=lambda t: t[0]):
+        mark = "" if state == "COMPLETE" else f", {state}"
+        by_cell.setdefault(cell, []).append(f"{number} (s{seed}{mark})")
+    for c in sweep.resolved_cells():
+        numbers = ", ".join(by_cell.get(c.cell_id, [])) or "-"
+        lines.append(f"| {c.label} | `{c.cell_id}` | {numbers} | `{overrides_text(c.overrides)}` |")
+    lines.append("")
+    return lines
+
+
 def study_note(
     sweep: Sweep,
     *,
     table_markdown: str | None = None,
     mlflow_parent: str | None = None,
+    importance_markdown: str | None = None,
+    trials: Sequence[tuple[int, str, Any, str]] = (),
 ) -> str:
     """The study's note in optuna-dashboard (Markdown): what the sweep is and where it went.
 
-    ``mlflow_parent`` is a link (or the id) of the study's MLflow parent run; the table and
-    the link are added by ``publish_tables`` once the sweep has results.
+    ``mlflow_parent`` is a link (or the id) of the study's MLflow parent run; the table, the
+    link, cops's importance of each axis (``cops.sweep.importance``) and each cell's trials
+    (``trials``: number, cell id, seed, state name) are added by ``publish_tables`` once the
+    sweep has results.
     """
     spec = sweep.spec
     lines = [f"# {sweep.name}", ""]
@@ -282,38 +407,7 @@ def study_note(
     if table_markdown:
         lines += ["## Table", "", table_markdown.strip(), ""]
     if not sweep.is_search:
-        axes = grid_axes(sweep)
-        params = [k for k, d in axes.items() if d is not None]
-        flat = [k for k, d in axes.items() if d is None]
-        lines += [
-            "## How to read this study",
-            "",
-            "A grid is not an optimisation: the history plot's best-so-far line only shows the "
-            "best cell met so far in enqueue order.",
-            "",
-            "Varied axes recorded as params (plots, importance): "
-            + (", ".join(f"`{k}`" for k in params) or "none")
-            + ".",
-        ]
-        if flat:
-            lines.append(
-                f"Recorded as `{schema.ATTR_AXIS_PREFIX}<key>` user attrs (not plottable): "
-                + ", ".join(f"`{k}`" for k in flat)
-                + "."
-            )
-        lines += [
-            "Hyperparameter importance uses the params every complete trial has: a cell that "
-            "leaves an axis unset (null) drops that axis from it, and a grid with one cell has "
-            "none (the dashboard then reports an error).",
-            "",
-            "## Cells",
-            "",
-            "| label | cell | overrides |",
-            "| --- | --- | --- |",
-        ]
-        for c in sweep.resolved_cells():
-            lines.append(f"| {c.label} | `{c.cell_id}` | `{overrides_text(c.overrides)}` |")
-        lines.append("")
+        lines += _grid_reading(sweep, importance_markdown, trials)
     lines += [
         "## Attributes",
         "",

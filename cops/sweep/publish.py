@@ -8,8 +8,11 @@ It then annotates the sweep for the UIs (``annotate_study``): the parent run get
 trial's metrics under ``best/``, ``cops.best_run_id`` / ``cops.best_label`` and the spec as
 ``spec.yaml``; every child run a name that starts with what tells it apart (``run_name``) and
 a description with its overrides and the checkpoint its test metrics come from; the Optuna
-study a note with the table and a link to the parent run, and each trial a note with its
-label and a link to its run.
+study a note with the table, a link to the parent run, cops's importance of each axis and
+each cell's trial numbers, and each trial a note with its label and a link to its run. A
+grid's importance (``cops.sweep.importance``: a one-way ANOVA of the objective per axis) is
+also on the parent run: its description, ``importance/<axis>`` metrics and
+``importance.json``. The links into MLflow's UI start with ``cops.sweep.ui.notes_base``.
 """
 
 from __future__ import annotations
@@ -23,10 +26,12 @@ from typing import TYPE_CHECKING, Any
 from cops import schema
 from cops._util import write_atomic
 from cops.errors import ConfigError
-from cops.sweep._optuna import overrides_text, study_note, write_note
+from cops.sweep._optuna import LINK_BASE_ATTR, overrides_text, study_note, write_note
 from cops.sweep._queries import best
 from cops.sweep.cells import run_name, run_name_leads
+from cops.sweep.importance import GridImportance, grid_importance
 from cops.sweep.tracking import Tracker
+from cops.sweep.ui import notes_base
 from cops.tables.build import Table, build_table
 from cops.tables.plots import plot_table
 from cops.tables.sources import SOURCES, read_mlflow_runs, read_optuna_runs
@@ -47,10 +52,6 @@ __all__ = [
     "run_name_leads",
     "sweep_table",
 ]
-
-#: Where ``mlflow ui`` serves by default: the base of the links a SQLite-tracked sweep's notes
-#: carry (a tracking server's links use its own address).
-MLFLOW_UI_DEFAULT = f"http://127.0.0.1:{schema.MLFLOW_UI_PORT}"
 
 
 def check_table(sweep: Sweep) -> Table:
@@ -150,10 +151,10 @@ def log_on_parent(sweep: Sweep, files: list[Path]) -> str:
     return tracker.parent_run_id
 
 
-def _ui_link(tracker: Tracker, run_id: str) -> str:
-    base = tracker.uri.rstrip("/") if tracker.uri.startswith("http") else MLFLOW_UI_DEFAULT
+def _ui_link(base: str, experiment_id: str, run_id: str) -> str:
+    """A run's page in MLflow's UI at ``base``, in its "Model training" view."""
     view = schema.MLFLOW_UI_TRAINING_VIEW
-    return f"{base}/#/experiments/{tracker.experiment_id}/runs/{run_id}?{view}"
+    return f"{base}/#/experiments/{experiment_id}/runs/{run_id}?{view}"
 
 
 def _test_checkpoint(sweep: Sweep, tracker: Tracker, run: Any) -> str:
@@ -195,12 +196,62 @@ def _child_note(sweep: Sweep, tracker: Tracker, run: Any, cells: dict[str, Any])
 def annotate_study(sweep: Sweep, *, table_markdown: str | None = None) -> str | None:
     """Annotate a sweep for MLflow's UI and optuna-dashboard; the parent run id (None: the
     tracking store has no study). Idempotent: only what changed is written."""
-    from mlflow.entities import Metric, RunTag
-
     tracker = Tracker(sweep.tracking_uri, study=sweep.name, profile=sweep.profile)
     if not tracker.find_study() or tracker.parent_run_id is None:
         return None
-    client, parent = tracker.client, tracker.parent_run_id
+    parent = tracker.parent_run_id
+    assert tracker.experiment_id is not None
+    _annotate_experiment(sweep, tracker)
+    importance = grid_importance(sweep)
+    _annotate_parent(sweep, tracker, importance)
+    runs = _annotate_children(sweep, tracker)
+    study = sweep.study()
+    if study is not None:
+        import optuna
+
+        recorded = study._storage.get_study_system_attrs(study._study_id).get(LINK_BASE_ATTR)
+        base = notes_base(tracker.uri, recorded=recorded)
+        exp = tracker.experiment_id
+        trials = study.get_trials(deepcopy=False)
+        write_note(
+            study,
+            study_note(
+                sweep,
+                table_markdown=table_markdown,
+                mlflow_parent=_ui_link(base, exp, parent),
+                importance_markdown=importance.to_markdown() if importance else None,
+                trials=[
+                    (
+                        t.number,
+                        t.user_attrs[schema.ATTR_CELL],
+                        t.user_attrs.get(schema.ATTR_SEED),
+                        t.state.name,
+                    )
+                    for t in trials
+                    if t.user_attrs.get(schema.ATTR_CELL)
+                ],
+            ),
+        )
+        for frozen in trials:
+            run_id = frozen.user_attrs.get(schema.ATTR_RUN_ID)
+            if run_id is None:
+                continue
+            attrs = frozen.user_attrs
+            # A run moved to another experiment (rare) keeps its own; else the study's.
+            where = runs.get(run_id, exp)
+            body = (
+                f"**{attrs.get(schema.ATTR_LABEL, '?')}**, seed {attrs.get(schema.ATTR_SEED)}"
+                f"\n\nMLflow run: {_ui_link(base, where, run_id)}\n"
+            )
+            write_note(optuna.Trial(study, frozen._trial_id), body)
+        if recorded != base:
+            study._storage.set_study_system_attr(study._study_id, LINK_BASE_ATTR, base)
+    return parent
+
+
+def _annotate_experiment(sweep: Sweep, tracker: Tracker) -> None:
+    """The experiment's kind (a training one) and its description (the spec's)."""
+    client = tracker.client
     assert tracker.experiment_id is not None
     experiment = client.get_experiment(tracker.experiment_id)
     if schema.MLFLOW_EXPERIMENT_KIND not in experiment.tags:  # made before cops set it
@@ -211,23 +262,42 @@ def annotate_study(sweep: Sweep, *, table_markdown: str | None = None) -> str | 
         client.set_experiment_tag(
             tracker.experiment_id, schema.MLFLOW_NOTE, sweep.spec.description.strip()
         )
+
+
+def _annotate_parent(sweep: Sweep, tracker: Tracker, importance: GridImportance | None) -> None:
+    """The parent run: the best trial's metrics and ids, the spec, and a grid's importance
+    of each axis (its description, ``importance/<axis>`` metrics, ``importance.json``)."""
+    from mlflow.entities import Metric, RunTag
+
+    client, parent = tracker.client, tracker.parent_run_id
+    assert parent is not None
     now = int(time.time() * 1000)
+    run = client.get_run(parent)
+    have = run.data.metrics
+    wanted: dict[str, float] = {}
+    tags: list[RunTag] = []
     top = best(sweep)
     if top is not None:
-        have = client.get_run(parent).data.metrics
-        metrics = [
-            Metric(f"{schema.BEST_METRIC_PREFIX}{k}", float(v), now, 0)
+        wanted |= {
+            f"{schema.BEST_METRIC_PREFIX}{k}": float(v)
             for k, v in top.items()
             if isinstance(k, str)
             and k.startswith(("test/", "val/"))
             and isinstance(v, (int, float))
             and v == v  # not NaN
-            and have.get(f"{schema.BEST_METRIC_PREFIX}{k}") != float(v)
-        ]
-        tags = [
+        }
+        tags += [
             RunTag(schema.TAG_BEST_RUN_ID, str(top[schema.COL_RUN_ID])),
             RunTag(schema.TAG_BEST_LABEL, str(top[schema.COL_LABEL])),
         ]
+    if importance is not None:
+        wanted |= importance.metrics()
+        note = _parent_note(sweep, importance)
+        if run.data.tags.get(schema.MLFLOW_NOTE) != note:
+            tags.append(RunTag(schema.MLFLOW_NOTE, note))
+        client.log_dict(parent, importance.to_dict(), "importance.json")
+    metrics = [Metric(k, v, now, 0) for k, v in wanted.items() if have.get(k) != v]
+    if metrics or tags:
         client.log_batch(parent, metrics=metrics[:1000], tags=tags)
     spec_path = Path(sweep.source)
     spec_text = (
@@ -237,11 +307,26 @@ def annotate_study(sweep: Sweep, *, table_markdown: str | None = None) -> str | 
     )
     client.log_text(parent, spec_text, "spec.yaml")
 
+
+def _parent_note(sweep: Sweep, importance: GridImportance) -> str:
+    """The parent run's description: the spec's, then the importance of each axis."""
+    head = (sweep.spec.description or "").strip()
+    return (
+        (head + "\n\n" if head else "")
+        + "## Importance of each axis\n\n"
+        + "A one-way ANOVA of the objective per axis, the seeds as replicates (cops, "
+        + "docs/ui.md); also the `importance/<axis>` metrics and `importance.json`.\n\n"
+        + importance.to_markdown()
+    )
+
+
+def _annotate_children(sweep: Sweep, tracker: Tracker) -> dict[str, str]:
+    """Each trial's run: its name and description. Returns run id -> experiment id."""
+    client = tracker.client
     cells = {c.cell_id: c for c in sweep.cells()}
     runs = tracker.trial_runs()
     labels = list(dict.fromkeys([c.label for c in cells.values()]))
     leads = run_name_leads(labels)
-    links: dict[str, str] = {}
     for run in runs:
         run_tags = run.data.tags
         label = run_tags.get(schema.TAG_LABEL, "?")
@@ -256,26 +341,4 @@ def annotate_study(sweep: Sweep, *, table_markdown: str | None = None) -> str | 
         note = _child_note(sweep, tracker, run, cells)
         if run_tags.get(schema.MLFLOW_NOTE) != note:
             client.set_tag(run.info.run_id, schema.MLFLOW_NOTE, note)
-        links[run.info.run_id] = _ui_link(tracker, run.info.run_id)
-
-    study = sweep.study()
-    if study is not None:
-        import optuna
-
-        write_note(
-            study,
-            study_note(
-                sweep, table_markdown=table_markdown, mlflow_parent=_ui_link(tracker, parent)
-            ),
-        )
-        for frozen in study.get_trials(deepcopy=False):
-            run_id = frozen.user_attrs.get(schema.ATTR_RUN_ID)
-            if run_id is None:
-                continue
-            attrs = frozen.user_attrs
-            body = (
-                f"**{attrs.get(schema.ATTR_LABEL, '?')}**, seed {attrs.get(schema.ATTR_SEED)}"
-                f"\n\nMLflow run: {links.get(run_id, _ui_link(tracker, run_id))}\n"
-            )
-            write_note(optuna.Trial(study, frozen._trial_id), body)
-    return parent
+    return {run.info.run_id: run.info.experiment_id for run in runs}

@@ -7,10 +7,19 @@ artifact locations pointed at the ``mlartifacts/`` beside it (``relocate_artifac
 artifact views work wherever ``cops-runs/`` now is. A tracking server (``http(s)://``) is
 already a UI: it is named, not started. Each server's output goes to a log file in the runs
 folder, whose last lines are quoted if it fails.
+
+**Links that work wherever the UIs are.** The optuna-dashboard notes that ``publish`` writes
+link to MLflow's UI, which answers on another port (or another host) than the dashboard. So
+every such link starts with one base URL (``link_base``): ``--mlflow-ui-url`` /
+``COPS_MLFLOW_UI_URL`` when given (a proxy, a remote host), else a tracking server's own
+address, else where this command serves ``mlflow ui``. On start, ``point_notes`` rewrites the
+links of every note cops wrote in the storage to that base, once: a study whose notes already
+use it costs one read. Publishing later keeps the base the notes have (``notes_base``).
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import signal
 import socket
@@ -18,6 +27,7 @@ import subprocess
 import sys
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -27,12 +37,32 @@ from typing import IO
 from cops import schema
 from cops._util import mask_url, sqlite_path
 from cops.errors import ConfigError, TrackingError
-from cops.sweep.storage import check_storage_url
+from cops.sweep._optuna import relink_notes
+from cops.sweep.storage import check_storage_url, open_storage
 from cops.sweep.tracking import check_tracking_uri, relocate_artifacts
 
-__all__ = ["UI", "interrupt_on_sigterm", "start_uis", "stop", "wait_ready", "watch"]
+__all__ = [
+    "MLFLOW_UI_DEFAULT",
+    "MLFLOW_UI_URL_ENV",
+    "UI",
+    "check_ui_url",
+    "interrupt_on_sigterm",
+    "link_base",
+    "notes_base",
+    "point_notes",
+    "start_uis",
+    "starting",
+    "stop",
+    "wait_ready",
+    "watch",
+]
 
 _LOG_TAIL = 5  # lines of a failed server's log quoted in the error
+
+#: The address browsers reach MLflow's UI at, when it is not where this host serves it.
+MLFLOW_UI_URL_ENV = "COPS_MLFLOW_UI_URL"
+#: Where ``mlflow ui`` serves by default: the links' base before any ``cops-sweep ui`` ran.
+MLFLOW_UI_DEFAULT = f"http://127.0.0.1:{schema.MLFLOW_UI_PORT}"
 
 
 @dataclass
@@ -54,6 +84,88 @@ class UI:
             lines = [ln for ln in self.log.read_text(errors="replace").splitlines() if ln.strip()]
             tail = " | ".join(lines[-_LOG_TAIL:])
         return f"{self.name} exited with {code} (log {self.log}): {tail or 'no output'}"
+
+
+def check_ui_url(url: str, *, field: str = "mlflow-ui-url") -> str:
+    """``url`` as a links' base, ``http(s)://HOST[:PORT][/PATH]`` without a trailing slash.
+
+    ``ConfigError`` naming ``field`` for anything else: another scheme, no host, a query or
+    fragment (a link appends ``/#/experiments/...``), or a password (it would be written
+    into every note)."""
+    parts = urllib.parse.urlsplit(url.strip())
+    flag = f"--mlflow-ui-url or {MLFLOW_UI_URL_ENV}"
+    try:
+        _ = parts.port  # raises for a port that is not a number in 0-65535
+        well_formed = parts.scheme in ("http", "https") and bool(parts.hostname)
+    except ValueError:
+        well_formed = False
+    if not well_formed or parts.query or parts.fragment:
+        raise ConfigError(
+            f"{url!r}: expected http(s)://HOST[:PORT][/PATH], the address browsers reach "
+            f"MLflow's UI at ({flag})",
+            field=field,
+        )
+    if parts.password is not None:
+        raise ConfigError(
+            f"{mask_url(url)!r}: a password would be written into every note; give the "
+            f"address without it ({flag})",
+            field=field,
+        )
+    return urllib.parse.urlunsplit(parts).rstrip("/")
+
+
+def _without_credentials(url: str) -> str:
+    parts = urllib.parse.urlsplit(url)
+    host = parts.netloc.rpartition("@")[2]
+    return urllib.parse.urlunsplit((parts.scheme, host, parts.path, "", "")).rstrip("/")
+
+
+def _is_server(tracking_uri: str) -> bool:
+    return tracking_uri.startswith(("http:", "https:"))
+
+
+def link_base(tracking_uri: str, *, host: str, port: int, url: str | None = None) -> str:
+    """The base of the notes' MLflow links for a UI served on ``host:port``: ``url``
+    (``--mlflow-ui-url``) when given, else a tracking server's address, else
+    ``http://host:port`` (a wildcard host by this machine's name)."""
+    if url:
+        return check_ui_url(url)
+    if _is_server(tracking_uri):
+        return _without_credentials(tracking_uri)
+    if host in ("0.0.0.0", "::", ""):
+        host = socket.gethostname()
+    return f"http://[{host}]:{port}" if ":" in host else f"http://{host}:{port}"
+
+
+def notes_base(tracking_uri: str, *, recorded: str | None = None) -> str:
+    """The base of the links ``publish`` writes: ``COPS_MLFLOW_UI_URL``, else the one the
+    study's notes have (``recorded``: what the last ``cops-sweep ui`` served), else a tracking
+    server's address, else ``mlflow ui``'s default."""
+    env = os.environ.get(MLFLOW_UI_URL_ENV, "").strip()
+    if env:
+        return check_ui_url(env, field=MLFLOW_UI_URL_ENV)
+    if recorded:
+        return recorded
+    if _is_server(tracking_uri):
+        return _without_credentials(tracking_uri)
+    return MLFLOW_UI_DEFAULT
+
+
+def point_notes(storage: str, base: str) -> int:
+    """Point the MLflow links of every note cops wrote in ``storage`` at ``base``
+    (``cops.sweep._optuna.relink_notes`` per study); the number of notes rewritten."""
+    import optuna
+
+    opened = open_storage(
+        storage, heartbeat_interval=None, grace_period=None, max_retry=None, create=False
+    )
+    written = 0
+    for frozen in opened.get_all_studies():
+        study = optuna.load_study(
+            study_name=frozen.study_name, storage=opened, sampler=optuna.samplers.RandomSampler()
+        )
+        written += relink_notes(study, base)
+    return written
 
 
 def _executable(name: str) -> str:
@@ -149,6 +261,12 @@ def _start(name: str, url: str, health: str, args: list[str], log: Path) -> UI:
     handle = log.open("wb")
     proc = subprocess.Popen(args, stdout=handle, stderr=subprocess.STDOUT)
     return UI(name, url, health, proc, log, handle)
+
+
+def starting(ui: UI) -> str:
+    """What to say while a started UI is not answering yet (MLflow's server took 80 s to
+    listen on a loaded machine)."""
+    return f"starting at {ui.url} (it can take a minute on a loaded machine) ..."
 
 
 def wait_ready(uis: Sequence[UI], *, timeout: float = 120.0) -> None:

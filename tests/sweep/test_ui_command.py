@@ -3,6 +3,7 @@ line before anything starts. (The browser tests in ``tests/ui`` drive it with ``
 
 from __future__ import annotations
 
+import shutil
 import signal
 import socket
 import subprocess
@@ -113,3 +114,35 @@ def test_bad_stores_are_refused_before_anything_starts(
     one_line_error(capsys, *needles)
     assert code == 2
     assert files_under(tmp_path) == before  # no log folder, no store created
+
+
+def test_it_names_mlflow_while_it_starts_and_gives_its_address_once_it_answers(
+    tmp_path: Path, mlflow_template: Path
+) -> None:
+    shutil.copy(mlflow_template, tmp_path / "mlflow.db")
+    m_port, d_port = free_port(), free_port()
+    args = ["ui", "--storage", _storage(tmp_path), "--runs-dir", str(tmp_path / "runs")]
+    args += ["--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}"]
+    args += ["--mlflow-port", str(m_port), "--dashboard-port", str(d_port)]
+    health = f"http://127.0.0.1:{m_port}/health"
+    log = tmp_path / "ui.log"
+    with log.open("wb") as out:
+        proc = cops_sweep(*args, cwd=tmp_path, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        url = f"http://127.0.0.1:{m_port}/#/experiments?{schema.MLFLOW_UI_TRAINING_VIEW}"
+        starting = f"mlflow ui: starting at {url} (it can take a minute on a loaded machine)"
+        wait_for(
+            "the starting line", lambda: starting in log.read_text() or proc.poll() is not None
+        )
+        with pytest.raises(requests.ConnectionError):  # said while MLflow does not answer yet
+            requests.get(health, timeout=2)
+        wait_for("its address", lambda: "Ctrl-C stops them" in log.read_text(), timeout=150)
+        lines = log.read_text().splitlines()
+        assert requests.get(health, timeout=10).status_code == 200
+        assert lines.index(f"mlflow ui: {url}") > next(
+            i for i, ln in enumerate(lines) if ln.startswith(starting)
+        )
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=40)
+    assert code == 0, log.read_text()

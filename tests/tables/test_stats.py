@@ -1,4 +1,5 @@
-"""Seed statistics: Welch's t-test matches scipy's reference, and its edge cases."""
+"""Seed statistics: Welch's t-test matches scipy's reference, and its edge cases; the one-way
+ANOVA matches a naive numpy decomposition and scipy's F test."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from cops.tables.stats import mean_std, welch_p
+from cops.tables.stats import mean_std, one_way_anova, welch_p
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -37,3 +38,32 @@ def test_mean_std() -> None:
     assert mean_std([2.0]) == (2.0, None)
     mean, std = mean_std([1.0, 2.0, 3.0])
     assert mean == 2.0 and std == pytest.approx(1.0)  # ddof=1
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_one_way_anova_matches_numpy_and_scipy(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    groups = [rng.normal(2.0 + 0.1 * g, 0.05, size=1 + (g + seed) % 3).tolist() for g in range(4)]
+    values = np.concatenate(groups)
+    ss_total = ((values - values.mean()) ** 2).sum()
+    parts = [len(g) * (np.mean(g) - values.mean()) ** 2 for g in groups]
+    got = one_way_anova(groups)
+    assert got.eta_squared == pytest.approx(sum(parts) / ss_total, rel=1e-12)
+    assert got.shares == pytest.approx([p / ss_total for p in parts], rel=1e-12)
+    reference = stats.f_oneway(*groups)
+    assert got.f == pytest.approx(reference.statistic, rel=1e-9)
+    assert got.p == pytest.approx(reference.pvalue, rel=1e-9)
+    assert (got.df_between, got.df_within) == (3, len(values) - 4)
+
+
+def test_one_way_anova_edge_cases() -> None:
+    one = one_way_anova([[1.0, 2.0, 3.0]])  # one group: nothing to split
+    assert one.eta_squared is None and one.shares is None and one.f is None
+    same = one_way_anova([[2.45, 2.45], [2.45]])  # nothing varies: no share made up
+    assert same.eta_squared is None and same.p is None
+    exact = one_way_anova([[1.0, 1.0], [3.0, 3.0]])  # no spread within the groups
+    assert exact.eta_squared == 1.0 and exact.f == float("inf") and exact.p == 0.0
+    single = one_way_anova([[1.0], [2.0], [4.0]])  # one value per group: no residual
+    assert single.eta_squared == 1.0 and single.f is None and single.p is None
+    with pytest.raises(ValueError, match="at least one value"):
+        one_way_anova([[1.0], []])
