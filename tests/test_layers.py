@@ -281,7 +281,7 @@ _BAD_OPTION = ("--set", "network.options.depth=3")
 @pytest.mark.parametrize(
     ("args", "expected"),
     [
-        # The paper profile without its data (issue 26: 4.9 s, of which 3.4 s torch).
+        # The paper profile without its data (it took 4.9 s, of which 3.4 s importing torch).
         pytest.param(
             ("run", "ablation_contr.yaml"), "data.root: data/MS2 does not exist", id="no-data"
         ),
@@ -310,6 +310,12 @@ _BAD_OPTION = ("--set", "network.options.depth=3")
             "tracking-uri: 'bogus://x'",
             id="uri",
         ),
+        pytest.param(
+            ("worker", "ablation_contr", "--storage", "bogus://x"),
+            "storage: 'bogus://x'",
+            id="worker-url",
+        ),
+        pytest.param(("worker", "--study", "nope"), "no such database", id="worker-no-store"),
     ],
 )
 def test_a_refusal_before_any_work_imports_nothing_heavy(

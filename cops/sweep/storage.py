@@ -230,9 +230,6 @@ def open_storage(
     ``create=False`` refuses to create a missing SQLite file (read-only commands). Raises
     ``StorageError`` (one line, password masked) when the URL cannot be opened.
     """
-    import optuna
-    import sqlalchemy
-
     check_storage_url(url)
     path = sqlite_path(url)
     if path is not None:
@@ -240,6 +237,10 @@ def open_storage(
             raise StorageError(f"{path}: no such database", field="storage")
         path.parent.mkdir(parents=True, exist_ok=True)
         _warn_if_network_fs(path)
+    # After the checks: a refused URL does not pay for importing Optuna (and numpy).
+    import optuna
+    import sqlalchemy
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         callback = RequeueStale(max_retry) if heartbeat_interval is not None else None
