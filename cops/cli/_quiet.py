@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import importlib.abc
 import importlib.machinery
-import importlib.util
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -44,8 +43,9 @@ def after_import(name: str, then: Callable[[ModuleType], None]) -> None:
 
 
 class _AfterImport(importlib.abc.MetaPathFinder):
-    """Finds ``name`` as the finders after it would, and hands its loader to ``_Then``; it
-    leaves ``sys.meta_path`` at once, so the import system is as it was after that import."""
+    """Finds ``name`` as the finders after it would, and hands its loader to ``_Then``. It
+    stays first in ``sys.meta_path`` until the module is imported (a ``find_spec`` that only
+    asks whether the module exists imports nothing), then leaves it."""
 
     def __init__(self, name: str, then: Callable[[ModuleType], None]) -> None:
         self.name = name
@@ -56,19 +56,30 @@ class _AfterImport(importlib.abc.MetaPathFinder):
     ) -> importlib.machinery.ModuleSpec | None:
         if fullname != self.name:
             return None
-        sys.meta_path.remove(self)
-        spec = importlib.util.find_spec(fullname)
-        if spec is not None and spec.loader is not None:
-            spec.loader = _Then(spec.loader, self.then)
-        return spec
+        for finder in sys.meta_path:
+            find = getattr(finder, "find_spec", None)
+            if finder is self or find is None:
+                continue
+            spec = find(fullname, path, target)
+            if spec is not None:
+                if spec.loader is not None:
+                    spec.loader = _Then(spec.loader, self)
+                return spec
+        return None
+
+    def imported(self, module: ModuleType) -> None:
+        if self in sys.meta_path:
+            sys.meta_path.remove(self)
+        self.then(module)
 
 
 class _Then(importlib.abc.Loader):
-    """The module's own loader, then ``then(module)``; the module keeps its own loader."""
+    """The module's own loader, then the hook's ``imported``; the module keeps its own
+    loader."""
 
-    def __init__(self, loader: importlib.abc.Loader, then: Callable[[ModuleType], None]):
+    def __init__(self, loader: importlib.abc.Loader, hook: _AfterImport) -> None:
         self.loader = loader
-        self.then = then
+        self.hook = hook
 
     def create_module(self, spec: importlib.machinery.ModuleSpec) -> ModuleType | None:
         return self.loader.create_module(spec)
@@ -78,4 +89,4 @@ class _Then(importlib.abc.Loader):
         if module.__spec__ is not None:
             module.__spec__.loader = self.loader
         self.loader.exec_module(module)
-        self.then(module)
+        self.hook.imported(module)

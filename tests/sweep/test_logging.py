@@ -104,6 +104,7 @@ def test_optuna_is_quieted_once_it_is_imported_and_not_imported_for_it() -> None
         "import sys\n"
         "from cops.cli._quiet import quiet_libraries\n"
         "quiet_libraries(); quiet_libraries()\n"
+        "import importlib.util; assert importlib.util.find_spec('optuna')  # asks, imports not\n"
         "print('optuna' in sys.modules)\n"
         "import optuna\n"
         "optuna.create_study()\n"
