@@ -19,8 +19,8 @@ exit. Each round runs every command once, in turn, and each refusal's ratio to t
 every command with ``cops`` imported from DIR (an earlier commit's ``git archive HEAD cops
 sweeps``), in the same rounds.
 
-Run: ``.venv/bin/python -m benchmarks.bench_startup [--repeats 5] [--baseline DIR]``. It prints
-Markdown tables for BENCHMARKS.md.
+Run: ``.venv/bin/python -m benchmarks.bench_startup [--repeats 5] [--baseline DIR] [--only
+imports|commands]``. It prints Markdown tables for BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -65,6 +65,19 @@ def _once(module: str) -> tuple[float, float]:
     )
     wall, cpu = json.loads(out.stdout.strip().splitlines()[-1])
     return float(wall), float(cpu)
+
+
+def _imports(repeats: int) -> None:
+    times: dict[str, list[tuple[float, float]]] = {m: [] for _, m in COMMANDS}
+    for _ in range(repeats):
+        for _, module in COMMANDS:
+            times[module].append(_once(module))
+    print("\n| command | module | wall s | CPU s |")
+    print("| --- | --- | ---: | ---: |")
+    for label, module in COMMANDS:
+        wall = statistics.median(w for w, _ in times[module])
+        cpu = statistics.median(c for _, c in times[module])
+        print(f"| {label} | `{module}` | {wall:.2f} | {cpu:.2f} |")
 
 
 #: (what it is, its arguments, the exit code it must end with)
@@ -135,19 +148,17 @@ def main(argv: list[str] | None = None) -> None:
         help="a folder holding an earlier cops (git archive <commit> cops sweeps), timed in the "
         "same rounds",
     )
+    parser.add_argument(
+        "--only", choices=("imports", "commands"), default=None, help="one of the two tables"
+    )
     args = parser.parse_args(argv if argv is not None else [])
-    times: dict[str, list[tuple[float, float]]] = {m: [] for _, m in COMMANDS}
-    for _ in range(args.repeats):
-        for _, module in COMMANDS:
-            times[module].append(_once(module))
-    print(f"Machine: {describe()}; median of {args.repeats} rounds.\n")
-    print("| command | module | wall s | CPU s |")
-    print("| --- | --- | ---: | ---: |")
-    for label, module in COMMANDS:
-        wall = statistics.median(w for w, _ in times[module])
-        cpu = statistics.median(c for _, c in times[module])
-        print(f"| {label} | `{module}` | {wall:.2f} | {cpu:.2f} |")
-    _commands(args.repeats, args.baseline)
+    print(f"Machine: {describe()}; median of {args.repeats} rounds.")
+    load = os.getloadavg()[0]
+    if args.only != "commands":
+        _imports(args.repeats)
+    if args.only != "imports":
+        _commands(args.repeats, args.baseline)
+    print(f"\nLoad average (1 min): {load:.1f} at the start, {os.getloadavg()[0]:.1f} at the end.")
 
 
 if __name__ == "__main__":
