@@ -164,8 +164,13 @@ TAG_SLURM_JOB = "cops.slurm.job_id"  # as ATTR_SLURM_JOB
 TAG_SLURM_TASK = "cops.slurm.array_task_id"  # as ATTR_SLURM_TASK
 TAG_BEST_RUN_ID = "cops.best_run_id"  # on the parent run: the best trial's child run
 TAG_BEST_LABEL = "cops.best_label"  # on the parent run: the best trial's row label
-#: The prefix of the best trial's metrics logged on the parent run (``best/test/all/rmse``).
-BEST_METRIC_PREFIX = "best/"
+#: The prefix of the best trial's metrics logged on the parent run (``winner/test/all/rmse``).
+#: MLflow's chart view orders its sections by prefix: these parent-only charts sort after the
+#: trials' ``test/``, ``train/`` and ``val/``.
+BEST_METRIC_PREFIX = "winner/"
+#: The prefix of a trial run's short params for the sweep's varied keys (``axis.n``), beside
+#: the full config's (``loss.contrastive.n``), for MLflow's column headers.
+PARAM_AXIS_PREFIX = "axis."
 # MLflow's own tags, which its UI shows in a run's overview (and an experiment's description).
 MLFLOW_NOTE = "mlflow.note.content"  # the description (Markdown) of a run or an experiment
 MLFLOW_GIT_COMMIT = "mlflow.source.git.commit"

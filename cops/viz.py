@@ -106,11 +106,36 @@ def _fit(text: str, width: int) -> tuple[str, float]:
     return text, size
 
 
+def _wrap(text: str, width: int, size: float) -> list[str]:
+    """``text`` broken at spaces into lines of at most ``width`` pixels at font ``size``; a
+    word longer than a line is broken where it reaches the edge."""
+    lines: list[str] = []
+    line = ""
+    for word in text.split(" "):
+        candidate = f"{line} {word}" if line else word
+        if cv2.getTextSize(candidate, _FONT, size, 1)[0][0] <= width:
+            line = candidate
+            continue
+        if line:
+            lines.append(line)
+        line = word
+        while len(line) > 1 and cv2.getTextSize(line, _FONT, size, 1)[0][0] > width:
+            cut = len(line) - 1
+            while cut > 1 and cv2.getTextSize(line[:cut], _FONT, size, 1)[0][0] > width:
+                cut -= 1
+            lines.append(line[:cut])
+            line = line[cut:]
+    return [*lines, line] if line else lines or [""]
+
+
 def titled(panel: np.ndarray, title: str) -> np.ndarray:
     """A (H, W, 3) uint8 panel with a title bar on top (a run's label, for MLflow's image
-    view, where panels of several runs sit side by side)."""
-    bar = np.full((30, panel.shape[1], 3), 16, np.uint8)
-    cv2.putText(bar, title, (6, 21), _FONT, 0.6, (255, 255, 255), 1)
+    view, where panels of several runs sit side by side). A title wider than the panel
+    wraps onto more lines: none of it is cut."""
+    lines = _wrap(title, panel.shape[1] - 12, 0.6)
+    bar = np.full((30 + 22 * (len(lines) - 1), panel.shape[1], 3), 16, np.uint8)
+    for i, line in enumerate(lines):
+        cv2.putText(bar, line, (6, 21 + 22 * i), _FONT, 0.6, (255, 255, 255), 1)
     return np.concatenate([bar, panel], axis=0)
 
 

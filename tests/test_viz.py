@@ -23,3 +23,15 @@ def test_a_panel_ends_with_its_scale_and_long_captions_fit() -> None:
     assert scaled.shape[0] == plain.shape[0] + 22 + 38  # a caption, then the bar
     assert plain[:22, -8:].max() <= 32  # the caption stops before the right edge
     assert titled(plain, "n=45").shape[0] == plain.shape[0] + 30
+
+
+def test_a_long_title_wraps_and_nothing_of_it_is_cut() -> None:
+    panel = np.zeros((40, 320, 3), np.uint8)
+    title = "loss.contrastive.enabled=True loss.contrastive.n=90 psi_max=30 s2 (trial 17)"
+    out = titled(panel, title)
+    bar = out[: out.shape[0] - panel.shape[0]]
+    assert bar.shape[0] > 30  # more than one line
+    assert bar[:, -6:].max() <= 16  # no text reaches the right edge
+    # Every line carries text: the title was split, not dropped.
+    lines = [bar[30 + 22 * (i - 1) : 30 + 22 * i] if i else bar[:30] for i in range(len(bar) // 22)]
+    assert all(line.max() > 16 for line in lines)

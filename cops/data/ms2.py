@@ -18,7 +18,6 @@ drops its last element. Each modality keeps its native resolution (thermal 640x2
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +25,7 @@ import numpy as np
 
 from cops.data.base import DepthDataset, FrameRef, stride
 from cops.data.io import read_depth_png, read_image, read_list
+from cops.data.releases import MS2_LIST_FILES, MS2_SEQUENCES, ms2_condition
 from cops.errors import ConfigError, DataError
 
 __all__ = [
@@ -38,56 +38,10 @@ __all__ = [
     "ms2_frames",
 ]
 
-#: Split -> list file at the root (the rainy list's name differs from its split key).
-MS2_LIST_FILES = {
-    "train": "train_list.txt",
-    "val": "val_list.txt",
-    "test_day": "test_day_list.txt",
-    "test_night": "test_night_list.txt",
-    "test_rain": "test_rainy_list.txt",
-}
-#: The official split lists (repo HEAD 0bb0fc1; `_2021-08-13-15-42-41` removed in Jan 2024).
-MS2_SEQUENCES: dict[str, tuple[str, ...]] = {
-    "train": (
-        "_2021-08-06-10-59-33",
-        "_2021-08-06-11-37-46",
-        "_2021-08-06-17-21-04",
-        "_2021-08-06-17-44-55",
-        "_2021-08-13-16-50-57",
-        "_2021-08-13-17-06-04",
-        "_2021-08-13-21-36-10",
-        "_2021-08-13-22-36-41",
-    ),
-    "val": ("_2021-08-13-16-08-46", "_2021-08-13-16-14-48", "_2021-08-13-21-58-13"),
-    "test_day": ("_2021-08-06-11-23-45", "_2021-08-13-15-46-56", "_2021-08-13-16-31-10"),
-    "test_night": ("_2021-08-13-21-18-04", "_2021-08-13-22-03-03", "_2021-08-13-22-16-02"),
-    "test_rain": ("_2021-08-06-16-19-00", "_2021-08-06-16-45-28", "_2021-08-06-16-59-13"),
-}
 #: Official per-split strides (SupDepth4Thermal base config).
 MS2_STEPS = {"train": 1, "val": 3, "test_day": 10, "test_night": 10, "test_rain": 10}
-_TEST_CONDITION = {"test_day": "day", "test_night": "night", "test_rain": "rain"}
 _MOD_DIR = {"thermal": "thr", "rgb": "rgb", "nir": "nir"}
 _K_KEY = {"thermal": "K_thrL", "rgb": "K_rgbL", "nir": "K_nirL"}
-_STAMP = re.compile(r"_(\d{4})-(\d{2})-(\d{2})-(\d{2})-\d{2}-\d{2}$")
-
-
-def ms2_condition(sequence: str, split: str) -> str:
-    """day, night or rain for a sequence.
-
-    Test splits name their condition. Train and val sequences carry none in the release; we
-    infer it from the capture time in the name (inferred, not official): the 2021-08-06
-    afternoon drives from 16:00 to 19:00 are the rainy ones (the rainy test set is 16:19-16:59
-    that day), 19:00-06:00 is night, anything else is day.
-    """
-    if split in _TEST_CONDITION:
-        return _TEST_CONDITION[split]
-    m = _STAMP.search(sequence)
-    if m is None:
-        return "day"
-    day, hour = f"{m[1]}-{m[2]}-{m[3]}", int(m[4])
-    if day == "2021-08-06" and 16 <= hour < 19:
-        return "rain"
-    return "night" if hour >= 19 or hour < 6 else "day"
 
 
 def _check_split(split: str) -> None:

@@ -26,7 +26,10 @@ import logging
 import os
 import secrets
 import shutil
-from concurrent.futures import ThreadPoolExecutor
+import subprocess
+import sys
+import threading
+import time
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -35,8 +38,15 @@ import numpy as np
 
 from cops._util import file_lock
 from cops.data.io import write_depth_png, write_png
-from cops.data.ms2 import MS2_LIST_FILES, MS2_SEQUENCES, ms2_condition
 from cops.data.pseudo import cache_path, write_model_card
+from cops.data.releases import (
+    MS2_LIST_FILES,
+    MS2_SEQUENCES,
+    VIVID_LISTS,
+    VIVID_SEQUENCES,
+    ms2_condition,
+    vivid_condition,
+)
 from cops.data.scenes import Camera, Hit, cast, look_rotation, room_scene, street_scene
 from cops.data.sensors import (
     accumulated_gt,
@@ -47,7 +57,6 @@ from cops.data.sensors import (
     structured_light_gt,
     thermal_counts,
 )
-from cops.data.vivid import VIVID_LISTS, VIVID_SEQUENCES, vivid_condition
 from cops.errors import DataError
 
 if TYPE_CHECKING:
@@ -266,16 +275,96 @@ def _write_ms2_depths(
 
 
 def _each_sequence(
-    fn: Any, out: Path, plans: list[SequencePlan], size: tuple[int, int], seed: int
+    fn: Any,
+    out: Path,
+    plans: list[SequencePlan],
+    size: tuple[int, int],
+    seed: int,
+    *,
+    processes: int | None = None,
 ) -> None:
-    """Write the sequences on two threads: numpy and OpenCV release the GIL inside their
-    kernels, and each sequence draws from its own seeded generator, so the output does not
-    depend on the scheduling."""
+    """Write the sequences, on two processes where two cores are free to this one (default):
+    a frame is mostly small numpy operations that hold the GIL, so two threads wrote no faster
+    than one. Each sequence draws from its own seeded generator: the output does not depend on
+    which process wrote which sequence."""
     pseudo_dir = out / "pseudo_depth" / PSEUDO_MODEL_ID
-    workers = max(1, min(2, os.cpu_count() or 1, len(plans)))
-    with ThreadPoolExecutor(workers) as pool:
-        for future in [pool.submit(fn, out, p, size, seed, pseudo_dir) for p in plans]:
-            future.result()  # re-raise the first error
+    if processes is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+        processes = min(2, cores or os.cpu_count() or 1, len(plans))
+    if processes <= 1:
+        for plan in plans:
+            fn(out, plan, size, seed, pseudo_dir)
+        return
+    mine, theirs = _halves(plans)
+    child = _start_writer(fn.__name__, out, theirs, size, seed)
+    try:
+        for plan in mine:
+            fn(out, plan, size, seed, pseudo_dir)
+    except BaseException:
+        child.kill()
+        child.wait()
+        raise
+    _, err = child.communicate()
+    if child.returncode != 0:
+        last = (err.strip().splitlines() or ["(no output)"])[-1]
+        raise DataError(
+            f"{out}: the second writer process failed (exit {child.returncode}): {last}"
+        )
+
+
+def _halves(plans: list[SequencePlan]) -> tuple[list[SequencePlan], list[SequencePlan]]:
+    """``plans`` in two groups of about the same number of frames."""
+    groups: tuple[list[SequencePlan], list[SequencePlan]] = ([], [])
+    load = [0, 0]
+    for plan in sorted(plans, key=lambda p: -p.frames):
+        i = 0 if load[0] <= load[1] else 1
+        groups[i].append(plan)
+        load[i] += plan.frames
+    return groups
+
+
+def _start_writer(
+    fn: str, out: Path, plans: list[SequencePlan], size: tuple[int, int], seed: int
+) -> subprocess.Popen[str]:
+    """A ``python -c`` process that writes ``plans`` with ``fn`` (``_writer_main``): a plain
+    interpreter, so neither the caller's ``__main__`` nor its threads are copied."""
+    job = {
+        "fn": fn,
+        "out": str(out),
+        "plans": [vars(p) for p in plans],
+        "size": list(size),
+        "seed": seed,
+        "parent": os.getpid(),
+    }
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}  # one core each: no oversubscription
+    code = "import sys; from cops.data.synth import _writer_main; _writer_main(sys.argv[1])"
+    return subprocess.Popen(
+        [sys.executable, "-c", code, json.dumps(job)], stderr=subprocess.PIPE, text=True, env=env
+    )
+
+
+def _writer_main(text: str) -> None:
+    """The second writer process, given its job as JSON; it stops if its parent dies (the
+    parent removes the partial folder; a writer left running would fill it again)."""
+    job = json.loads(text)
+    parent = int(job["parent"])
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+    fn = {
+        "_write_ms2_sequence": _write_ms2_sequence,
+        "_write_vivid_sequence": _write_vivid_sequence,
+    }
+    out = Path(job["out"])
+    size = (int(job["size"][0]), int(job["size"][1]))
+    for raw in job["plans"]:
+        fn[job["fn"]](
+            out, SequencePlan(**raw), size, int(job["seed"]), out / "pseudo_depth" / PSEUDO_MODEL_ID
+        )
 
 
 def _write_ms2(out: Path, plans: list[SequencePlan], size: tuple[int, int], seed: int) -> None:

@@ -37,6 +37,7 @@ import torch
 
 from cops.data.base import DepthDataset, FrameRef, stride
 from cops.data.io import read_depth_npy, read_image
+from cops.data.releases import VIVID_LISTS, VIVID_SEQUENCES, vivid_condition
 from cops.data.transforms import Frame
 from cops.errors import ConfigError, DataError
 
@@ -52,43 +53,10 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: The indoor split groups (the spelling "aggresive" is the dataset's).
-VIVID_SEQUENCES: dict[str, tuple[str, ...]] = {
-    "train": (
-        "indoor_aggresive_global",
-        "indoor_unstable_local",
-        "indoor_robust_global",
-        "indoor_robust_local",
-        "indoor_unstable_global",
-    ),
-    "val": ("indoor_robust_dark", "indoor_aggresive_local"),
-    "test_bright": ("indoor_aggresive_local", "indoor_robust_varying_well_lit"),
-    "test_dark": ("indoor_robust_dark", "indoor_unstable_dark", "indoor_aggresive_dark"),
-}
-#: The split files of the preparation script -> the sequences they list, in order.
-VIVID_LISTS: dict[str, tuple[str, ...]] = {
-    "train_indoor.txt": VIVID_SEQUENCES["train"],
-    "val_indoor.txt": VIVID_SEQUENCES["val"],
-    "test_indoor.txt": (
-        "indoor_robust_dark",
-        "indoor_robust_varying",
-        "indoor_aggresive_dark",
-        "indoor_unstable_dark",
-        "indoor_aggresive_local",
-    ),
-    "train_outdoor.txt": ("outdoor_robust_day1", "outdoor_robust_day2"),
-    "val_outdoor.txt": ("outdoor_robust_night1",),
-    "test_outdoor.txt": ("outdoor_robust_night1", "outdoor_robust_night2"),
-}
 #: Official per-split strides (SupDepth4Thermal base config, ViViD section).
 VIVID_STEPS = {"train": 1, "val": 3, "test_bright": 1, "test_dark": 1}
 VIVID_SPARSE_POINTS = 500
 _MOD = {"thermal": ("Thermal", "Depth_T", "cam_T.txt"), "rgb": ("RGB", "Depth_RGB", "cam_RGB.txt")}
-
-
-def vivid_condition(sequence: str) -> str:
-    """``dark`` for the low-light sequences, ``bright`` for the rest."""
-    return "dark" if sequence.endswith("_dark") else "bright"
 
 
 def vivid_frames(

@@ -38,6 +38,14 @@ from typing import TYPE_CHECKING, Any
 from cops import schema
 from cops.sweep.objectives import read_checkpoint_epoch
 
+#: The run tags that point at a trial's latest uploaded ``last.ckpt``.
+CKPT_TAGS = (
+    schema.TAG_CKPT_PATH,
+    schema.TAG_CKPT_EPOCH,
+    schema.TAG_CKPT_SHA256,
+    schema.TAG_CKPT_SIZE,
+)
+
 if TYPE_CHECKING:
     from cops.sweep.tracking import Tracker
 
@@ -323,5 +331,10 @@ def remove_local_resume(ckpt_dir: Path) -> None:
 
 
 def remove_uploads(tracker: Tracker, run_id: str) -> None:
-    """Delete a finished trial's resume checkpoints (its ``best.ckpt`` is the result)."""
+    """Delete a finished trial's resume checkpoints (its ``best.ckpt`` is the result), and
+    the ``cops.ckpt.*`` tags that pointed at the latest: no tag names a deleted artifact."""
     _delete(tracker, run_id, ARTIFACT_DIR)
+    tags = tracker.client.get_run(run_id).data.tags
+    for key in CKPT_TAGS:
+        if key in tags:
+            tracker.client.delete_tag(run_id, key)

@@ -56,6 +56,8 @@ class TrialContext:
         resume_epoch: the epoch the trial resumes at (None for a fresh start).
         monitor: the per-epoch metric the pruner judges (None: no pruning).
         options: objective options from the command line (``trivial``: ``seconds``).
+        logged: the metric keys the objective logged to the run itself (``logger()`` adds
+            them); the worker logs the rest of the returned metrics when the trial ends.
     """
 
     study: str
@@ -72,6 +74,7 @@ class TrialContext:
     monitor: str | None = None
     options: Mapping[str, Any] = field(default_factory=dict)
     trial: optuna.Trial | None = field(default=None, repr=False)
+    logged: set[str] = field(default_factory=set, repr=False)
     _reported: set[int] = field(default_factory=set, repr=False)
 
     def report(self, value: float, step: int) -> None:
@@ -91,6 +94,8 @@ class TrialContext:
             return None
         from lightning.pytorch.loggers import MLFlowLogger
 
+        logged = self.logged
+
         class TrialLogger(MLFlowLogger):
             """Lightning's MLflow logger without its params: the tracker logs the flattened
             config once as params (``loss.contrastive.n``); Lightning's second copy of the
@@ -99,18 +104,31 @@ class TrialContext:
 
             Test metrics are logged at step 0: they are one value per run, and MLflow's
             charts draw a metric logged only at step 0 as a bar per run (at the last
-            training step it would be a lone dot on a line chart)."""
+            training step it would be a lone dot on a line chart).
+
+            Lightning adds ``epoch`` to every call (training steps, then validation at the
+            same step), and once more with the test metrics, where it has already moved on
+            past the last epoch: ``epoch`` is logged once per step, never with test
+            metrics."""
+
+            epoch_steps: set[int | None]
 
             def log_hyperparams(self, params: dict[str, Any] | Namespace) -> None:
                 return None
 
             def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
-                test = {k: v for k, v in metrics.items() if k.startswith("test/")}
-                rest = {k: v for k, v in metrics.items() if k not in test}  # and "epoch"
+                rest = dict(metrics)
+                epoch = rest.pop("epoch", None)
+                test = {k: rest.pop(k) for k in list(rest) if k.startswith("test/")}
+                steps = self.__dict__.setdefault("epoch_steps", set())
+                if epoch is not None and not test and step not in steps:
+                    rest["epoch"] = epoch
+                    steps.add(step)
                 if test:
                     super().log_metrics(test, 0)
                 if rest:
                     super().log_metrics(rest, step)
+                logged.update(test, rest)  # once written: a failed write is logged at the end
 
         return TrialLogger(run_id=self.run_id, tracking_uri=self.tracking_uri)
 

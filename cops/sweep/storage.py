@@ -32,12 +32,13 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import json
 import logging
 import os
 import socket
 import time
 import warnings
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -68,6 +69,8 @@ __all__ = [
     "check_storage_url",
     "default_runs_dir",
     "default_storage_url",
+    "has_copy",
+    "has_live_copy",
     "heartbeat_storage",
     "is_transient",
     "open_storage",
@@ -372,12 +375,19 @@ def cancel_waiting(study: optuna.Study, trial: optuna.trial.FrozenTrial, why: st
 # than the grace period would reap a claim in its first milliseconds).
 
 
+# Rows per upsert statement: 3 bound values each, under SQLite's oldest limit of 999.
+_UPSERT_ROWS = 300
+
+
 @functools.cache
 def _storage_class() -> type[optuna.storages.RDBStorage]:
     import optuna
     from optuna.storages._rdb import models
     from optuna.storages._rdb.storage import _create_scoped_session
     from optuna.trial import TrialState
+    from sqlalchemy.dialects import mysql as mysql_dialect
+    from sqlalchemy.dialects import postgresql as postgresql_dialect
+    from sqlalchemy.dialects import sqlite as sqlite_dialect
 
     class _RDBStorage(optuna.storages.RDBStorage):
         """Optuna's RDB storage, whose stale trials include a claim that never beat."""
@@ -401,13 +411,67 @@ def _storage_class() -> type[optuna.storages.RDBStorage]:
             return stale + [row[0] for row in never_beat if row[0] not in stale]
 
         def set_trial_user_attrs(self, trial_id: int, attrs: Mapping[str, Any]) -> None:
-            """Every attr in one transaction (``set_trial_user_attr`` commits each: a
-            finished trial's ~30 result attrs were ~30 commits)."""
+            """Every attr in one transaction and, on SQLite and PostgreSQL, one upsert
+            statement (``set_trial_user_attr`` commits each: a finished trial's ~30 result
+            attrs were ~30 commits, then ~30 statements)."""
+            if not attrs:
+                return
             with _create_scoped_session(self.scoped_session, True) as session:
-                for key, value in attrs.items():
-                    self._set_trial_attr_without_commit(
-                        session, models.TrialUserAttributeModel, trial_id, key, value
+                self._upsert_attrs(session, models.TrialUserAttributeModel, trial_id, attrs)
+
+        def _set_trial_attr_without_commit(
+            self,
+            session: Any,
+            model_cls: type[models.TrialUserAttributeModel | models.TrialSystemAttributeModel],
+            trial_id: int,
+            key: str,
+            value: Any,
+        ) -> None:
+            """Optuna's, through ``_upsert_attrs``: an attr of a trial the session already
+            holds (each of an enqueued trial's ~8 attrs) costs no query for the trial."""
+            self._upsert_attrs(session, model_cls, trial_id, {key: value})
+
+        def _upsert_attrs(
+            self,
+            session: Any,
+            model_cls: type[models.TrialUserAttributeModel | models.TrialSystemAttributeModel],
+            trial_id: int,
+            attrs: Mapping[str, Any],
+        ) -> None:
+            rows: list[dict[str, Any]] = [
+                {"trial_id": trial_id, "key": key, "value_json": json.dumps(value)}
+                for key, value in attrs.items()
+            ]  # a value JSON cannot hold raises here, before anything is written
+            # The identity map first (``find_or_raise_by_id`` queries every time).
+            trial = session.get(models.TrialModel, trial_id)
+            if trial is None:
+                raise KeyError(models.NOT_FOUND_MSG)
+            self.check_trial_is_updatable(trial_id, trial.state)
+            dialect = self.engine.name
+            if dialect == "mysql":
+                for row in rows:
+                    insert = mysql_dialect.insert(model_cls).values(**row)
+                    session.execute(
+                        insert.on_duplicate_key_update(value_json=insert.inserted.value_json)
                     )
+                return
+            if dialect not in ("sqlite", "postgresql"):
+                for row in rows:
+                    attr = model_cls.find_by_trial_and_key(trial, row["key"], session)
+                    if attr is None:
+                        session.add(model_cls(**row))
+                    else:
+                        attr.value_json = row["value_json"]
+                return
+            module = sqlite_dialect if dialect == "sqlite" else postgresql_dialect
+            for i in range(0, len(rows), _UPSERT_ROWS):
+                insert = module.insert(model_cls).values(rows[i : i + _UPSERT_ROWS])
+                session.execute(
+                    insert.on_conflict_do_update(
+                        index_elements=[model_cls.trial_id, model_cls.key],
+                        set_={"value_json": insert.excluded.value_json},
+                    )
+                )
 
     return _RDBStorage
 
@@ -527,6 +591,30 @@ class RequeueStale:
         retry_transient(
             lambda: requeue(study, trial, max_retry=self.max_retry), what="re-queue stale trial"
         )
+
+
+def has_copy(
+    trials: Sequence[optuna.trial.FrozenTrial],
+    trial: optuna.trial.FrozenTrial,
+    states: Sequence[str] | None = None,
+) -> bool:
+    """Whether another of ``trials`` (in one of ``states``: default any) has ``trial``'s
+    cell x seed."""
+    identity = _identity(trial)
+    return identity is not None and any(
+        t.number != trial.number
+        and (states is None or t.state.name in states)
+        and _identity(t) == identity
+        for t in trials
+    )
+
+
+def has_live_copy(
+    trials: Sequence[optuna.trial.FrozenTrial], trial: optuna.trial.FrozenTrial
+) -> bool:
+    """Whether another of ``trials`` is a live (WAITING, RUNNING, COMPLETE, PRUNED) copy of
+    ``trial``'s cell x seed."""
+    return has_copy(trials, trial, _LIVE)
 
 
 def cancel_if_duplicate(study: optuna.Study, trial_id: int) -> str | None:

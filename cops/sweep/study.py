@@ -16,6 +16,7 @@ workers join. Queries read the study only; they never create a database, a study
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Sequence
 from dataclasses import replace
@@ -39,6 +40,7 @@ from cops.sweep.cells import (
     label_for,
     resolve_cells,
     resolve_overrides,
+    run_name_leads,
 )
 from cops.sweep.models import registry_name
 from cops.sweep.options import StudyRecord, SweepOptions, recordable_uri
@@ -256,6 +258,26 @@ class Sweep:
         if self.is_search:
             return self.spec.n_trials_for(self.profile)
         return len(self._cells) * len(self.seeds)
+
+    @functools.cached_property
+    def grid_axes(self) -> dict[str, optuna.distributions.BaseDistribution | None]:
+        """The config keys whose value differs between the grid's cells, each with the
+        distribution it is recorded under (``cops.sweep._optuna.grid_axes``), computed once."""
+        return _optuna.grid_axes(self)
+
+    @functools.cached_property
+    def axis_keys(self) -> list[str]:
+        """The config keys the sweep varies: the grid's axes (``grid_axes``) or the search
+        space's keys."""
+        if self.is_search:
+            assert self.spec.search is not None
+            return list(self.spec.search.space)
+        return list(self.grid_axes)
+
+    @functools.cached_property
+    def run_name_leads(self) -> dict[str, str]:
+        """What tells each grid row label apart (``cops.sweep.cells.run_name_leads``)."""
+        return run_name_leads([c.label for c in self._cells])
 
     def resolved_cells(self) -> list[Cell]:
         """The grid's cells with their TrainConfigs (search mode: none before it runs)."""

@@ -20,7 +20,7 @@ import os
 import sqlite3
 import subprocess
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -38,6 +38,7 @@ __all__ = [
     "RUN_STATUS",
     "Relocation",
     "Tracker",
+    "axis_params",
     "default_tracking_uri",
     "git_sha",
     "open_client",
@@ -125,6 +126,29 @@ def _param_value(value: Any) -> str:
     # Exactly how Lightning's MLFlowLogger writes a param, so that a training loop logging the
     # same key never conflicts (MLflow params are immutable).
     return str(value)[:250]
+
+
+def axis_names(keys: Sequence[str]) -> dict[str, str]:
+    """Each config key's shortest dotted suffix that no other of ``keys`` ends with:
+    ``loss.contrastive.n`` -> ``n``; ``loss.contrastive.enabled`` beside
+    ``loss.scale_invariant.enabled`` -> ``contrastive.enabled`` and ``scale_invariant.enabled``."""
+    parts = {key: key.split(".") for key in keys}
+    out: dict[str, str] = {}
+    for key, mine in parts.items():
+        for n in range(1, len(mine) + 1):
+            tail = mine[-n:]
+            if not any(other != key and theirs[-n:] == tail for other, theirs in parts.items()):
+                break
+        out[key] = ".".join(tail)
+    return out
+
+
+def axis_params(keys: Sequence[str], flat: Mapping[str, Any]) -> dict[str, Any]:
+    """A run's ``axis.<short name>`` params (``axis_names``): the values of the sweep's varied
+    keys, under names short enough for MLflow's column headers, beside the full config."""
+    return {
+        f"{schema.PARAM_AXIS_PREFIX}{name}": flat.get(key) for key, name in axis_names(keys).items()
+    }
 
 
 _FAST_SQLITE: set[str] = set()
@@ -352,6 +376,7 @@ class Tracker:
         self._client: MlflowClient | None = None
         self.experiment_id: str | None = None
         self.parent_run_id: str | None = None
+        self._artifact_uris: dict[str, str] = {}  # run id -> artifact URI, of runs it made
 
     @property
     def client(self) -> MlflowClient:
@@ -523,6 +548,7 @@ class Tracker:
             **{k: str(v) for k, v in tags.items()},
         }
         run = self.client.create_run(self.experiment_id, run_name=run_name, tags=all_tags)
+        self._artifact_uris[run.info.run_id] = run.info.artifact_uri
         items = [Param(k, _param_value(v)) for k, v in params.items()]
         for i in range(0, len(items), _PARAM_BATCH):
             self.client.log_batch(run.info.run_id, params=items[i : i + _PARAM_BATCH])
@@ -539,13 +565,17 @@ class Tracker:
         artifacts: Path | None = None,
         error: str | None = None,
         traceback_text: str | None = None,
+        logged: Collection[str] | None = None,
+        label: str | None = None,
     ) -> None:
         """Log the final metrics, the state tag and the artifacts; end the run.
 
-        ``artifacts`` is a trial's checkpoint folder: its ``config.yaml``, ``best.ckpt`` and
-        ``panels/*.png`` are logged when present. ``state`` is the Optuna state; the run's
-        status follows it (``RUN_STATUS``) unless ``status`` is given (KILLED for a trial a
-        signal stopped).
+        ``artifacts`` is a trial's checkpoint folder: its ``config.yaml`` and ``best.ckpt``
+        are logged when present, and each ``panels/*.png`` as an MLflow image. ``state`` is
+        the Optuna state; the run's status follows it (``RUN_STATUS``) unless ``status`` is
+        given (KILLED for a trial a signal stopped). ``logged``: the metric keys the run
+        already has (None: read from the run); ``label``: the run's label, which titles its
+        panels (None: read too).
         """
         from mlflow.entities import Metric, RunTag
 
@@ -554,7 +584,7 @@ class Tracker:
         # Training logged its metrics at their real steps; only what the run lacks is logged
         # here (a worker that lost the tracking server before the end, then reconcile), once.
         # Re-logging at step 0 drew every curve from its final value backwards.
-        have = client.get_run(run_id).data.metrics
+        have = logged if logged is not None else client.get_run(run_id).data.metrics
         metric_items = [
             Metric(k, float(v), now, 0) for k, v in (metrics or {}).items() if k not in have
         ]
@@ -568,22 +598,32 @@ class Tracker:
         if traceback_text:
             client.log_text(run_id, traceback_text, "error.txt")
         if artifacts is not None:
-            self._log_artifacts(run_id, artifacts)
+            self._log_artifacts(run_id, artifacts, label)
         client.set_terminated(run_id, status=status or RUN_STATUS.get(state, "KILLED"))
 
-    def _log_artifacts(self, run_id: str, folder: Path) -> None:
+    def _log_artifact(self, run_id: str, path: Path, artifact_path: str | None = None) -> None:
+        """``client.log_artifact``, without its ``get_run`` for a run this tracker made."""
+        uri = self._artifact_uris.get(run_id)
+        if uri is None:
+            self.client.log_artifact(run_id, str(path), artifact_path=artifact_path)
+            return
+        from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
+
+        get_artifact_repository(uri, tracking_uri=self.uri).log_artifact(str(path), artifact_path)
+
+    def _log_artifacts(self, run_id: str, folder: Path, label: str | None) -> None:
         client = self.client
         config = folder / "config.yaml"
         if config.is_file():
-            client.log_artifact(run_id, str(config))
+            self._log_artifact(run_id, config)
         best = folder / "best.ckpt"
         if best.is_file():
-            client.log_artifact(run_id, str(best), artifact_path="checkpoints")
+            self._log_artifact(run_id, best, "checkpoints")
         panels = folder / "panels"
         if panels.is_dir():
-            label = client.get_run(run_id).data.tags.get(schema.TAG_LABEL, "")
-            for png in sorted(panels.glob("*.png")):
-                client.log_artifact(run_id, str(png), artifact_path="panels")
+            if label is None:
+                label = client.get_run(run_id).data.tags.get(schema.TAG_LABEL, "")
+            for png in sorted(panels.glob("*.png")):  # stored once, as MLflow images
                 self._log_panel_image(run_id, png, label)
 
     def _log_panel_image(self, run_id: str, png: Path, label: str) -> None:

@@ -47,7 +47,7 @@ from cops._util import mask_url
 from cops.config import TrainConfig, flatten
 from cops.errors import StorageError
 from cops.sweep._faults import fault_point
-from cops.sweep.cells import run_name, run_name_leads, trial_hash
+from cops.sweep.cells import run_name, trial_hash
 from cops.sweep.checkpoints import (
     CheckpointSync,
     Resumed,
@@ -59,6 +59,8 @@ from cops.sweep.devices import HostSlot, apply_threads, choose_threads, device_l
 from cops.sweep.objectives import OBJECTIVES, Objective, TrialContext
 from cops.sweep.storage import (
     cancel_if_duplicate,
+    has_copy,
+    has_live_copy,
     heartbeat_storage,
     is_transient,
     read_record,
@@ -71,7 +73,7 @@ from cops.sweep.storage import (
     try_claim,
 )
 from cops.sweep.study import Sweep, TrialSetup
-from cops.sweep.tracking import Tracker, git_sha
+from cops.sweep.tracking import Tracker, axis_params, git_sha
 
 if TYPE_CHECKING:
     import optuna
@@ -112,21 +114,47 @@ class WorkerReport:
         return sum(1 for o in self.outcomes if o.state == state)
 
 
-def claim_next(study: optuna.Study) -> int | None:
-    """Atomically move the oldest WAITING trial to RUNNING; its trial id, or None."""
+@dataclass(frozen=True)
+class Claim:
+    """A trial this worker moved from WAITING to RUNNING."""
+
+    trial_id: int
+    #: The trial as read just before the claim (its state still WAITING there).
+    frozen: optuna.trial.FrozenTrial
+    #: Whether another live trial (WAITING, RUNNING, COMPLETE, PRUNED) had the same cell x
+    #: seed in that read: only then can this one be a duplicate (``cancel_if_duplicate``).
+    live_copy: bool
+    #: Whether an earlier attempt may have uploaded checkpoints: the trial is a retry, or
+    #: another trial of its cell x seed exists. A first attempt skips the search for them.
+    retried: bool
+
+
+def claim(study: optuna.Study) -> Claim | None:
+    """Atomically move the oldest WAITING trial to RUNNING, or None when none is WAITING.
+
+    One read of the study serves the claim and the duplicate screen. A copy of the cell x
+    seed that appears after that read is added under the queue lock, which refuses it while
+    this trial is live, so a trial whose read showed no live copy needs no locked check.
+    """
     from optuna.trial import TrialState
 
     storage = study_storage(study)
-    waiting = retry_transient(
-        lambda: study.get_trials(deepcopy=False, states=(TrialState.WAITING,)), what="claim"
-    )
-    for t in waiting:
-        if retry_transient(
-            functools.partial(try_claim, storage, trial_storage_id(t)), what="claim"
-        ):
+    trials = retry_transient(lambda: study.get_trials(deepcopy=False), what="claim")
+    for t in trials:
+        if t.state != TrialState.WAITING:
+            continue
+        trial_id = trial_storage_id(t)
+        if retry_transient(functools.partial(try_claim, storage, trial_id), what="claim"):
             fault_point("claimed")  # the claim window: RUNNING, no heartbeat yet
-            return trial_storage_id(t)
+            retried = schema.SYS_FAILED_TRIAL in t.system_attrs or has_copy(trials, t)
+            return Claim(trial_id, t, has_live_copy(trials, t), retried)
     return None
+
+
+def claim_next(study: optuna.Study) -> int | None:
+    """Atomically move the oldest WAITING trial to RUNNING; its trial id, or None."""
+    claimed = claim(study)
+    return None if claimed is None else claimed.trial_id
 
 
 class _Heartbeat:
@@ -293,17 +321,20 @@ def run_worker(
         options=options if options is not None else {"seconds": sweep.options.trial_seconds},
     )
     report = WorkerReport(outcomes=[])
+    reap = _Reaper(study)
     with _stop_on_signals(stop_signals) as stop, HostSlot():  # counted by the host's workers
         try:
             while max_trials is None or len(report.outcomes) < max_trials:
-                trial_id = _next_trial(study, stop, forever=forever, poll_interval=poll_interval)
-                if trial_id is None:
+                claimed = _next_trial(
+                    study, stop, reap, forever=forever, poll_interval=poll_interval
+                )
+                if claimed is None:
                     break
-                if trial_id < 0:
+                if isinstance(claimed, int):
                     continue  # idle: polled again
                 if size_threads or threads is not None:
                     _size_threads(threads)
-                outcome = run(trial_id, stop=stop)
+                outcome = run(claimed, stop=stop)
                 report.outcomes.append(outcome)
                 if on_outcome is not None:
                     on_outcome(outcome)
@@ -342,20 +373,40 @@ def _join(sweep: Sweep) -> optuna.Study:
     return study
 
 
+class _Reaper:
+    """Fails the study's stale trials (their retry callback re-queues them), at most once
+    per ``every`` s: a heartbeat goes stale over its grace period (seconds to minutes), so
+    a worker that finishes several trials a second need not look each time."""
+
+    def __init__(self, study: optuna.Study, every: float = 1.0) -> None:
+        self.study, self.every = study, every
+        self._last = -math.inf
+
+    def __call__(self) -> None:
+        import optuna
+
+        if time.monotonic() - self._last < self.every:
+            return
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            retry_transient(
+                lambda: optuna.storages.fail_stale_trials(self.study), what="reap stale"
+            )
+        self._last = time.monotonic()
+
+
 def _next_trial(
-    study: optuna.Study, stop: _Stop, *, forever: bool, poll_interval: float
-) -> int | None:
-    """Claim the next trial: its id; -1 after an idle poll (trials run elsewhere, or
-    ``forever``); None when nothing is WAITING or RUNNING any more."""
+    study: optuna.Study, stop: _Stop, reap: _Reaper, *, forever: bool, poll_interval: float
+) -> Claim | int | None:
+    """Claim the next trial; -1 after an idle poll (trials run elsewhere, or ``forever``);
+    None when nothing is WAITING or RUNNING any more."""
     import optuna
 
     stop.check()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        retry_transient(lambda: optuna.storages.fail_stale_trials(study), what="reap stale")
-    trial_id = claim_next(study)
-    if trial_id is not None:
-        return trial_id
+    reap()
+    claimed = claim(study)
+    if claimed is not None:
+        return claimed
     running = retry_transient(
         lambda: study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)),
         what="poll",
@@ -373,7 +424,7 @@ class _Attempt:
 
     sweep: Sweep
     study: optuna.Study
-    trial_id: int
+    claim: Claim
     tracker: Tracker
     number: int = -1
     started: float = field(default_factory=time.perf_counter)
@@ -384,6 +435,7 @@ class _Attempt:
     run_id: str | None = None
     sync: CheckpointSync | None = None
     metrics: dict[str, float] = field(default_factory=dict)
+    logged: set[str] | None = None  # the metric keys the objective logged to the run
     value: float | None = None
     state: str = "FAIL"
     error: str | None = None  # FAIL: the one-line error; PRUNED: the pruner's note
@@ -392,6 +444,10 @@ class _Attempt:
     interrupted: BaseException | None = None
     lost_connection: bool = False
     cancelled: bool = False
+
+    @property
+    def trial_id(self) -> int:
+        return self.claim.trial_id
 
     @property
     def ckpt_dir(self) -> Path:
@@ -416,7 +472,7 @@ class _Attempt:
 def _run_trial(
     sweep: Sweep,
     study: optuna.Study,
-    trial_id: int,
+    claimed: Claim,
     *,
     tracker: Tracker,
     objective: Objective,
@@ -425,8 +481,8 @@ def _run_trial(
 ) -> TrialOutcome:
     """Claim checks, set-up, resume, train; then record, finish the run and report. An
     interrupted trial is recorded and re-queued before ``Interrupted`` is raised again."""
-    a = _Attempt(sweep, study, trial_id, tracker)
-    with _Heartbeat(heartbeat_storage(study), trial_id, sweep.heartbeat_interval):
+    a = _Attempt(sweep, study, claimed, tracker)
+    with _Heartbeat(heartbeat_storage(study), claimed.trial_id, sweep.heartbeat_interval):
         try:
             _check_claim(a)
             _set_up(a)
@@ -446,10 +502,10 @@ def _check_claim(a: _Attempt) -> None:
     """A retried trial ends its dead attempt's run; a copy of a cell x seed that is done or
     running elsewhere is cancelled (``_Duplicate``)."""
     storage = study_storage(a.study)
-    frozen = retry_transient(lambda: storage.get_trial(a.trial_id), what="claim")
+    frozen = a.claim.frozen
     a.number = frozen.number
     _reconcile_retry(frozen, a.tracker, storage, a.trial_id)
-    if not a.sweep.is_search:
+    if not a.sweep.is_search and a.claim.live_copy:
         duplicate = retry_transient(
             lambda: cancel_if_duplicate(a.study, a.trial_id), what=f"trial {a.number}"
         )
@@ -468,7 +524,11 @@ def _set_up(a: _Attempt) -> None:
     setup = a.setup = a.sweep.setup_trial(a.trial)
     a.config = absolute_paths(setup.config, a.sweep.workdir)
     a.resumed = prepare_resume(
-        a.tracker, cell=setup.cell_id, seed=setup.seed, ckpt_dir=a.ckpt_dir, number=a.number
+        a.tracker if a.claim.retried else None,
+        cell=setup.cell_id,
+        seed=setup.seed,
+        ckpt_dir=a.ckpt_dir,
+        number=a.number,
     )
 
 
@@ -508,7 +568,8 @@ def _start_run(a: _Attempt) -> None:
         "" if resume is None else f" (resuming at epoch {resume})",
     )
     # A grid's name leads with what tells the cell apart, as publishing keeps it.
-    leads = {} if sweep.is_search else run_name_leads([c.label for c in sweep.cells()])
+    leads = {} if sweep.is_search else sweep.run_name_leads
+    flat = flatten(a.config or setup.config)
     a.run_id = a.tracker.start_trial(
         run_name=run_name(setup.label, setup.seed, a.number, lead=leads.get(setup.label, "")),
         tags={
@@ -521,12 +582,12 @@ def _start_run(a: _Attempt) -> None:
             **_resume_tags(resumed),
             **{_SLURM_TAGS[k]: v for k, v in slurm.items()},
         },
-        params=flatten(a.config or setup.config),
+        params={**flat, **axis_params(sweep.axis_keys, flat)},
     )
     attrs[schema.ATTR_RUN_ID] = a.run_id
-    for key, v in attrs.items():
-        set_attr = functools.partial(a.trial.set_user_attr, key, v)
-        retry_transient(set_attr, what=f"trial {a.number}")
+    storage = study_storage(a.study)
+    set_attrs = functools.partial(set_user_attrs, storage, a.trial_id, attrs)
+    retry_transient(set_attrs, what=f"trial {a.number}")
 
 
 def _resume_tags(resumed: Resumed | None) -> dict[str, Any]:
@@ -561,6 +622,7 @@ def _train(a: _Attempt, objective: Objective, options: Mapping[str, Any], stop: 
         options=options,
         trial=a.trial,
     )
+    a.logged = ctx.logged
     t0 = time.perf_counter()
     try:
         with CheckpointSync(a.tracker, a.run_id, a.ckpt_dir) as a.sync, stop.interruptible():
@@ -623,6 +685,8 @@ def _finish_run(a: _Attempt, recorded: bool) -> None:
             error=a.error if a.state == "FAIL" else None,
             traceback_text=a.trace,
             tags={schema.TAG_FIT_SECONDS: f"{a.fit_seconds:.3f}"},
+            logged=a.logged,
+            label=a.setup.label,
         )
         if recorded and a.state != "FAIL" and a.sync is not None and a.sync.uploaded:
             remove_uploads(a.tracker, a.run_id)  # its best.ckpt is the result now
@@ -723,10 +787,13 @@ def _reconcile_retry(
                 status="FAILED",
                 error="worker lost (heartbeat stale); retried as a new trial",
             )
-    for key, value in frozen.user_attrs.items():
-        outcome = key in schema.OUTCOME_ATTRS or key.startswith(schema.ATTR_METRIC_PREFIX)
-        if outcome and value is not None:
-            storage.set_trial_user_attr(trial_id, key, None)
+    inherited = {
+        key: None
+        for key, value in frozen.user_attrs.items()
+        if (key in schema.OUTCOME_ATTRS or key.startswith(schema.ATTR_METRIC_PREFIX))
+        and value is not None
+    }
+    set_user_attrs(storage, trial_id, inherited)
 
 
 _last_threads: int | None = None

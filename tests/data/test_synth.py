@@ -14,7 +14,15 @@ import pytest
 from cops.config import SynthSpec
 from cops.data import write_synthetic
 from cops.data.ms2 import MS2_LIST_FILES, MS2_SEQUENCES
-from cops.data.synth import MARKER, _ensure, allocate, ensure_synthetic
+from cops.data.synth import (
+    MARKER,
+    _each_sequence,
+    _ensure,
+    _write_ms2_sequence,
+    _write_vivid_sequence,
+    allocate,
+    ensure_synthetic,
+)
 from cops.data.thermal import raw_to_celsius
 from cops.data.vivid import VIVID_LISTS, VIVID_SEQUENCES
 from cops.errors import DataError
@@ -204,6 +212,28 @@ def test_same_seed_same_bytes_other_seed_other_bytes(tmp_path: Path) -> None:
     assert _tree(a) == _tree(b) == _tree(c)
     assert all((a / f).read_bytes() == (b / f).read_bytes() for f in _tree(a))
     assert any((a / f).read_bytes() != (c / f).read_bytes() for f in _tree(a) if f.endswith(".png"))
+
+
+@pytest.mark.parametrize("preset", ["ms2", "vivid"])
+def test_the_second_writer_process_writes_the_same_bytes(preset: str, tmp_path: Path) -> None:
+    plans = allocate(preset, 20)
+    writer = _write_ms2_sequence if preset == "ms2" else _write_vivid_sequence
+    for processes in (1, 2):
+        (tmp_path / str(processes)).mkdir()
+        _each_sequence(writer, tmp_path / str(processes), plans, (24, 32), 5, processes=processes)
+    one, two = tmp_path / "1", tmp_path / "2"
+    assert _tree(one) == _tree(two) and len(_tree(one)) > 50
+    assert all((one / f).read_bytes() == (two / f).read_bytes() for f in _tree(one))
+
+
+def test_a_failing_second_writer_is_one_line_naming_the_folder(tmp_path: Path) -> None:
+    plans = allocate("ms2", 20)
+    with pytest.raises(DataError, match=r"second writer process failed .*KeyError"):
+        _each_sequence(_write_nothing, tmp_path, plans, (24, 32), 5, processes=2)
+
+
+def _write_nothing(*_: object) -> None:  # not a writer the second process knows
+    return None
 
 
 def test_small_frame_counts_keep_every_split_non_empty() -> None:

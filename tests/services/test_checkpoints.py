@@ -91,6 +91,8 @@ def test_a_trial_killed_on_one_host_resumes_on_another_from_the_server(
     assert int(run_b.data.tags[schema.TAG_RESUMED_FROM_EPOCH]) == resumed["epoch"]
     assert run_b.data.metrics["resumed_from"] == resumed["epoch"]  # the objective's first epoch
     assert _uploaded(client, run_b.info.run_id) == []  # COMPLETE: its resume copies are gone
+    # ... and no tag names one of them any more (at 3 s an epoch, it uploaded some).
+    assert not [k for k in run_b.data.tags if k.startswith("cops.ckpt.")], run_b.data.tags
 
 
 def test_a_corrupt_checkpoint_falls_back_to_the_previous_epoch_then_to_a_fresh_start(

@@ -19,7 +19,7 @@ from optuna_dashboard import get_note
 from cops import schema
 from cops.sweep import Sweep, run_sweep, run_worker, trivial_objective
 from cops.sweep.publish import publish_tables, run_name, run_name_leads
-from cops.sweep.tracking import git_sha
+from cops.sweep.tracking import axis_names, git_sha
 from tests.helpers.specs import sweep_options, tiny_spec, write_spec
 from tests.helpers.trained import TrainedTrial
 
@@ -38,6 +38,18 @@ def test_final_metrics_are_one_point_each_at_a_step_the_run_reached(trial: Train
         assert history[0].value == pytest.approx(trial.metrics[key], rel=1e-6)
         assert history[0].step == 0  # a value per run: MLflow draws it as a bar, not a dot
     assert run.data.metrics["test/all/rmse"] == pytest.approx(trial.metrics["test/all/rmse"])
+
+
+def test_the_epoch_metric_is_one_point_per_step_and_none_past_training(
+    trial: TrainedTrial,
+) -> None:
+    client = MlflowClient(trial.tracking_uri)
+    epochs = client.get_metric_history(trial.run_id, "epoch")
+    validations = client.get_metric_history(trial.run_id, "val/rmse")
+    steps = [m.step for m in epochs]
+    assert epochs and len(steps) == len(set(steps)), steps  # Lightning logs it per call
+    # The test loop's copy (Lightning's counter already past the last epoch) is not logged.
+    assert max(m.value for m in epochs) == len(validations) - 1, [m.value for m in epochs]
 
 
 def test_each_config_key_is_one_param(trial: TrainedTrial) -> None:
@@ -84,11 +96,11 @@ def test_the_parent_run_points_at_the_best_trial(published: Sweep) -> None:
     assert parent.data.tags[schema.TAG_BEST_LABEL] == best.data.tags[schema.TAG_LABEL]
     for key, value in best.data.metrics.items():
         if key.startswith(("test/", "val/")):
-            assert parent.data.metrics[f"best/{key}"] == pytest.approx(value)
+            assert parent.data.metrics[f"winner/{key}"] == pytest.approx(value)
     spec = client.download_artifacts(parent.info.run_id, "spec.yaml")
     assert Path(spec).read_text() == Path(published.source).read_text()
     publish_tables(published)  # publishing again logs no second point
-    assert len(client.get_metric_history(parent.info.run_id, "best/test/all/rmse")) == 1
+    assert len(client.get_metric_history(parent.info.run_id, "winner/test/all/rmse")) == 1
 
 
 def test_children_are_named_by_what_tells_them_apart_and_described(published: Sweep) -> None:
@@ -154,6 +166,24 @@ def test_optuna_dashboard_gets_a_metric_name_params_and_notes(published: Sweep) 
         assert t.user_attrs["label"] in trial_note and t.user_attrs["run_id"] in trial_note
 
 
+def test_each_varied_axis_is_also_a_short_param(published: Sweep) -> None:
+    for run in _runs(published)[1]:
+        params = run.data.params
+        assert params["axis.n"] == params["loss.contrastive.n"]
+        assert params["axis.enabled"] == params["loss.contrastive.enabled"]
+        assert sorted(k for k in params if k.startswith("axis.")) == ["axis.enabled", "axis.n"]
+
+
+def test_axis_names_are_the_shortest_suffix_no_other_axis_shares() -> None:
+    keys = ["loss.contrastive.n", "loss.contrastive.enabled", "loss.scale_invariant.enabled"]
+    assert axis_names(keys) == {
+        "loss.contrastive.n": "n",
+        "loss.contrastive.enabled": "contrastive.enabled",
+        "loss.scale_invariant.enabled": "scale_invariant.enabled",
+    }
+    assert axis_names(["a.b", "b"]) == {"a.b": "a.b", "b": "b"}
+
+
 def test_a_grid_that_grows_a_value_keeps_its_params(published: Sweep) -> None:
     grown = tiny_spec(cells=4, table=TABLE)  # n in (30, 40, 50): the range widens
     root = Path(published.runs_dir).parent
@@ -178,8 +208,9 @@ def test_panels_are_images_by_key_with_a_depth_scale(trial: TrainedTrial) -> Non
     for condition in ("day", "night", "rain"):  # one key per condition, comparable across runs
         # MLflow files key "panel/day" at step 0 as images/panel~day+step+0+...png
         assert [p for p in images if p.startswith(f"images/panel~{condition}+step+0+")], images
-    local = client.download_artifacts(trial.run_id, "panels/day.png")
-    panel = cv2.imread(local)
+    assert not client.list_artifacts(trial.run_id, "panels")  # stored once: as images
+    (day,) = [p for p in images if p.startswith("images/panel~day+") and p.endswith(".png")]
+    panel = cv2.imread(client.download_artifacts(trial.run_id, day))
     # The panel ends with the colour scale: near (left) red, far (right) blue.
     bar = panel[-30]  # (W, 3) BGR, a row of the bar above its ticks
     near, far = bar[len(bar) // 10], bar[-len(bar) // 10]
