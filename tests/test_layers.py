@@ -286,6 +286,9 @@ _BAD_OPTION = ("--set", "network.options.depth=3")
             ("run", "ablation_contr.yaml"), "data.root: data/MS2 does not exist", id="no-data"
         ),
         pytest.param(
+            ("run", "ablation_contr", "--data-root", "."), "has no train_list.txt", id="no-tree"
+        ),
+        pytest.param(
             ("validate", "ablation_contr", "--preflight"),
             "data.root: data/MS2 does not exist",
             id="validate-no-data",

@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, Literal
 
 from cops import schema
 from cops.config import PRETRAINED_DIR_VAR, DataConfig, SynthSpec, TrainConfig, needs_pseudo
+from cops.data.releases import MS2_LIST_FILES
 from cops.errors import CopsError
 
 if TYPE_CHECKING:
@@ -131,9 +132,6 @@ class _CacheUse:
         self.frames: dict[str, str] = {}  # frame key -> the first split that reads it
 
     def problem(self) -> Problem | None:
-        # deferred: the pseudo-depth module imports numpy and the thermal chain.
-        from cops.data.pseudo import cache_path
-
         data, cache = self.data, self.cache
         if not cache.is_dir():
             # Filling a cache needs the data: a root whose train split fails is reported as such.
@@ -144,6 +142,9 @@ class _CacheUse:
                 f"{data.pseudo_model!r}; loss.contrastive / loss.scale_invariant need it)",
                 _pseudo_fix(data, cache),
             )
+        # deferred: the pseudo-depth module imports numpy and the thermal chain (OpenCV).
+        from cops.data.pseudo import cache_path
+
         # CopsDataModule refuses an incomplete cache whatever the loss.
         missing: list[Path] = []
         per_split: dict[str, int] = {}
@@ -268,14 +269,20 @@ class _Checker:
 
     def open_split(self, data: DataConfig, split: str) -> DepthDataset | None:
         """The split at the config's modality and stride, or None (a problem) if it fails."""
-        # deferred: the registry imports the loaders (torch, OpenCV).
-        from cops.data.ms2 import MS2_LIST_FILES
-        from cops.data.registry import DATASET_INFO, build_dataset
-
         root = Path(data.root)
         key: _SplitKey = (data.dataset, root, split, data.modality, data.sample_step)
         if key in self._opened:
             return self._opened[key]
+        listed = root / MS2_LIST_FILES.get(split, "")
+        if data.dataset == "ms2" and split in MS2_LIST_FILES and not listed.is_file():
+            # Said before the loaders are imported (torch, OpenCV): a folder that is no MS2 tree
+            # is refused at once. The loader would refuse it too (cops.data.io.read_list).
+            self.add(f"data.root: {root} has no {listed.name} (split {split})", _root_fix(data))
+            self._opened[key] = None
+            return None
+        # deferred: the registry imports the loaders (torch, OpenCV).
+        from cops.data.registry import DATASET_INFO, build_dataset
+
         ds: DepthDataset | None = None
         try:
             ds = build_dataset(
@@ -286,12 +293,7 @@ class _Checker:
                 sample_step=data.sample_step,
             )
         except (CopsError, OSError) as exc:
-            listed = root / MS2_LIST_FILES.get(split, "")
-            if data.dataset == "ms2" and split in MS2_LIST_FILES and not listed.is_file():
-                where = f"data.root: {root} has no {listed.name} (split {split})"
-            else:
-                where = f"data.root: {root} split {split}: {_detail(exc, root)}"
-            self.add(where, _root_fix(data))
+            self.add(f"data.root: {root} split {split}: {_detail(exc, root)}", _root_fix(data))
         else:
             step = data.sample_step or DATASET_INFO[data.dataset].default_steps[split]
             self.splits.append(
