@@ -11,9 +11,11 @@ start, training, record, run end), and inside training the data module's set-up,
 construction, the Trainer's, each epoch's training and validation, checkpoint saves, the
 checkpoint uploads (a thread beside training), the test loop and the panels.
 
-    .venv/bin/python -m benchmarks.bench_trial [--threads 1] [--cell 0]
+    .venv/bin/python -m benchmarks.bench_trial [--threads 1] [--cell 0] [--tree DIR]
 
-``--threads 1`` is what each of the demo's 2 workers gets on a 2-core machine.
+``--threads 1`` is what each of the demo's 2 workers gets on a 2-core machine. ``--tree DIR``
+profiles another checkout's ``cops`` (e.g. ``git archive <commit> | tar -x -C DIR``) with
+this script, for a before-and-after on the same machine.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from benchmarks._machine import describe
 _CHILD = "--child"
 
 
-def _child(root: Path, cell: int, threads: int, spawned: float) -> None:  # noqa: PLR0915
+def _child(root: Path, cell: int, threads: int, spawned: float) -> None:
     import collections
     import functools
 
@@ -41,7 +43,9 @@ def _child(root: Path, cell: int, threads: int, spawned: float) -> None:  # noqa
     marks: list[tuple[str, float]] = [("interpreter start", t_start - spawned)]
 
     def timed(owner: object, name: str, label: str) -> None:
-        fn = getattr(owner, name)
+        fn = getattr(owner, name, None)
+        if fn is None:  # an older tree (--tree) without this step
+            return
 
         @functools.wraps(fn)
         def wrapper(*args: object, **kwargs: object) -> object:
@@ -54,19 +58,19 @@ def _child(root: Path, cell: int, threads: int, spawned: float) -> None:  # noqa
         setattr(owner, name, wrapper)
 
     t = time.perf_counter()
-    import cops.sweep  # noqa: F401
+    import cops.sweep.worker
 
-    marks.append(("import cops.sweep (optuna, mlflow, ...)", time.perf_counter() - t))
+    marks.append(("import cops.sweep.worker (Optuna, MLflow)", time.perf_counter() - t))
     t = time.perf_counter()
-    import cops.train
     import lightning.pytorch as pl
+
+    import cops.train
 
     marks.append(("import cops.train (torch, Lightning)", time.perf_counter() - t))
 
     from cops.data.module import CopsDataModule
-    from cops.sweep import Sweep, fit_objective, run_worker
+    from cops.sweep import Sweep, fit_objective, run_worker, tracking, worker
     from cops.sweep import checkpoints as ckpt
-    from cops.sweep import tracking, worker
 
     for step in ("_check_claim", "_set_up", "_start_run", "_record_outcome", "_finish_run"):
         timed(worker, step, f"worker {step.lstrip('_').replace('_', ' ')}")
@@ -152,6 +156,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=1, help="intra-op threads of the trial")
     parser.add_argument("--cell", type=int, default=0, help="which of the grid's cells")
+    parser.add_argument("--tree", type=Path, help="profile this checkout's cops instead")
     parser.add_argument(_CHILD, nargs=3, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
@@ -186,7 +191,9 @@ def main(argv: list[str] | None = None) -> None:
             runs_dir=root / "runs",
         )
         run_sweep(sweep, workers=0)  # enqueue only, and the stores' first migrations
-        cmd = [sys.executable, "-m", "benchmarks.bench_trial", "--threads", str(args.threads)]
+        tree = str(args.tree.resolve()) if args.tree is not None else cwd
+        # This file as a script: an older tree has no bench_trial of its own.
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--threads", str(args.threads)]
         spawned = time.time()
         out = subprocess.run(
             [*cmd, _CHILD, str(root), str(args.cell), repr(spawned)],
@@ -194,7 +201,7 @@ def main(argv: list[str] | None = None) -> None:
             text=True,
             check=False,
             cwd=root,
-            env={**os.environ, "PYTHONPATH": cwd + os.pathsep + os.environ.get("PYTHONPATH", "")},
+            env={**os.environ, "PYTHONPATH": tree + os.pathsep + os.environ.get("PYTHONPATH", "")},
         )
         if out.returncode != 0:
             raise SystemExit(out.stderr[-4000:])

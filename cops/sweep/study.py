@@ -63,6 +63,7 @@ from cops.sweep.storage import (
     storage_exists,
 )
 from cops.sweep.tracking import check_tracking_uri, default_tracking_uri
+from cops.sweep.ui import MLFLOW_UI_URL_ENV, check_ui_url
 from cops.tables.spec import TableSpec
 
 if TYPE_CHECKING:
@@ -313,9 +314,13 @@ class Sweep:
 
     def check(self) -> None:
         """The checks beyond config validation: every network's options exist, and the
-        storage and tracking URLs have a usable scheme (before anything is created)."""
+        storage and tracking URLs (and ``COPS_MLFLOW_UI_URL``, where set) have a usable
+        scheme (before anything is created)."""
         check_storage_url(self.storage_url)
         check_tracking_uri(self.tracking_uri)
+        ui_url = os.environ.get(MLFLOW_UI_URL_ENV, "").strip()
+        if ui_url:  # publishing writes the notes' links with it, once the trials are done
+            check_ui_url(ui_url, field=MLFLOW_UI_URL_ENV)
         check_network_options(self.configs(), source=f"{self.source} [{self.profile}]")
 
     def _space_configs(self) -> list[TrainConfig]:

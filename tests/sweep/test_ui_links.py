@@ -22,7 +22,7 @@ from cops.sweep.publish import publish_tables
 from cops.sweep.ui import MLFLOW_UI_DEFAULT, MLFLOW_UI_URL_ENV
 from tests.helpers.cli import cops_sweep, files_under, one_line_error, run_cli
 from tests.helpers.services import free_port, wait_for
-from tests.helpers.specs import sweep_options, tiny_spec, write_spec
+from tests.helpers.specs import cli_args, sweep_options, tiny_spec, write_spec
 
 TABLE = {"caption": "tiny", "metrics": ["rmse"]}
 LINK = re.compile(r"https?://\S+?(?=/#/experiments/)")
@@ -143,3 +143,16 @@ def test_a_bad_mlflow_ui_url_is_one_line_before_anything_starts(
     )
     one_line_error(capsys, needle, "--mlflow-ui-url or COPS_MLFLOW_UI_URL")
     assert code == 2 and files_under(tmp_path) == before  # no server, no log folder
+
+
+def test_run_refuses_a_bad_cops_mlflow_ui_url_before_any_work(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Publishing writes the links after the last trial: a bad base must stop ``run`` at its
+    start, not after hours of training."""
+    monkeypatch.setenv(MLFLOW_UI_URL_ENV, "lab.example:5000")
+    path = write_spec(tmp_path / "tiny.yaml", tiny_spec(cells=2))
+    before = files_under(tmp_path)
+    code = run_cli("run", str(path), "--profile", "synthetic", *cli_args(tmp_path / "stores"))
+    one_line_error(capsys, f"{MLFLOW_UI_URL_ENV}: 'lab.example:5000': expected")
+    assert code == 2 and files_under(tmp_path) == before  # no store, no data, no run
