@@ -455,6 +455,16 @@ def _register_models(sweep: Sweep) -> None:
         )
 
 
+def _echo_runs_views(storage: str, tracking_uri: str, runs_dir: Path, base: str) -> None:
+    """Save each study's runs-table view in MLflow (``cops.sweep.runs_view``) and print its
+    link on the MLflow UI at ``base`` (``http://127.0.0.1:5000``)."""
+    # deferred: as in _sweep.
+    from cops.sweep.runs_view import write_runs_views
+
+    for view in write_runs_views(storage=storage, tracking_uri=tracking_uri, runs_dir=runs_dir):
+        typer.echo(f"runs table of {view.study}: {view.url(base)}")
+
+
 def _print_status(sweep: Sweep) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -590,6 +600,7 @@ def ui(
         if mlflow.proc is not None:
             serve.wait_ready([mlflow])
             typer.echo(f"{mlflow.name}: {mlflow.url}")
+        _echo_runs_views(storage, tracking_uri, folder, base)
         typer.echo("Ctrl-C stops them.")
         fail(serve.watch(uis).failure(), code=1)  # watch returns only when a UI has exited
     except KeyboardInterrupt:

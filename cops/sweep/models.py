@@ -11,19 +11,28 @@ Whatever the name, the weights come from the checkpoint, read with ``weights_onl
 naming a model never runs code from it. (The registered MLflow model itself is a pickled
 module, for ``mlflow.pytorch.load_model`` in the user's own process.)
 
-``register_best(sweep)`` runs when a sweep finishes: for each row of the table (each cell
-label) the best seed's trial by the objective is logged as an MLflow PyTorch model on its run
-and registered as a version of ``registry_name(study)``, with the alias ``cell-<label>``; the
-best of all gets the alias ``best`` (a search registers its best trial only). A run already
-registered is not registered again.
+``register_best(sweep)`` runs when a sweep finishes. For each row of the table (each cell
+label) the best seed's trial by the objective is logged as an MLflow 3 *logged model* of its
+run (a PyTorch model whose ``MLmodel`` names its ``model_id``, with the run's params, the
+trial's ``test/*`` metrics and its label, seed and cell as tags; the experiment's **Models**
+tab lists it and the run's **Models** column links it) and registered as a version of
+``registry_name(study)`` with the alias ``cell-<label>``, tagged with the label, seed and
+objective. ``@best`` is a version of its own, the newest of the registered model: MLflow's
+registry list shows the alias of the newest version first (and of one version's aliases the
+alphabetically last, so ``cell-*`` beside ``best`` would show first); when ``@best`` moves, or
+versions were added after it, its model is registered once more and ``@best`` moved to that
+version (the same logged model: nothing is copied). A search registers its best trial only.
+A run already registered with its logged model is not registered again; a version registered
+before logged models keeps its number and loses its aliases to the new one.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import re
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -34,6 +43,9 @@ from cops.sweep.tracking import open_client
 
 if TYPE_CHECKING:
     import pandas as pd
+    from mlflow.entities import LoggedModel, LoggedModelOutput, Run
+    from mlflow.entities.model_registry import ModelVersion
+    from mlflow.models import Model
     from mlflow.tracking import MlflowClient
 
     from cops.config import TrainConfig
@@ -41,12 +53,14 @@ if TYPE_CHECKING:
     from cops.sweep.study import Sweep
 
 __all__ = [
+    "BEST_ALIAS",
     "CHECKPOINT_ARTIFACT",
     "Registered",
     "ResolvedModel",
     "alias_for",
     "choose_models",
     "load_model",
+    "model_of",
     "register_best",
     "registry_name",
     "resolve_checkpoint",
@@ -57,10 +71,23 @@ log = logging.getLogger(__name__)
 
 #: Where a trial run keeps its best checkpoint (``cops.sweep.tracking``).
 CHECKPOINT_ARTIFACT = "checkpoints/best.ckpt"
-#: The registered model's artifact folder on its run.
+#: The folder the MLflow model is saved in before it is logged.
 MODEL_ARTIFACT = "model"
+#: The alias of the best row's model.
+BEST_ALIAS = "best"
+#: A logged model's ``model_type``.
+MODEL_TYPE = "depth-completion"
+#: Tags of a registered version (besides ``cops.label``, ``cops.cell``, ``cops.seed``): the
+#: objective's metric and value, and what the version holds: a table row's model
+#: (``cell-<label>``) or ``@best``'s.
+TAG_OBJECTIVE = "cops.objective"
+TAG_OBJECTIVE_VALUE = "cops.objective.value"
+TAG_HOLDS = "cops.holds"
+HOLDS_ROW = "row"
+HOLDS_BEST = "best"
 
 _RUN_ID = re.compile(r"^[0-9a-f]{32}$")
+_MODEL_SOURCE = re.compile(r"^models:/([^/@]+)$")
 
 
 def registry_name(study: str) -> str:
@@ -188,13 +215,15 @@ def _intrinsics(cfg: TrainConfig) -> Any:
 
 @dataclass(frozen=True)
 class Registered:
-    """One registered version: the row it is the best of, and where it lives."""
+    """One table row's registered model: the row, its run and version, and its aliases."""
 
     label: str
     run_id: str
-    version: str
-    aliases: tuple[str, ...]
+    version: str  # the row's version, which holds ``cell-<label>``
+    aliases: tuple[str, ...]  # ``cell-<label>``, and ``best`` for the best row
     new: bool  # False: the run was registered by an earlier call
+    model_id: str = ""  # the logged model both its versions come from
+    best_version: str | None = None  # the version ``@best`` is on (the best row only)
 
 
 def register_best(sweep: Sweep) -> list[Registered]:
@@ -212,21 +241,32 @@ def register_best(sweep: Sweep) -> list[Registered]:
     client = _client(sweep.tracking_uri)
     name = registry_name(sweep.name)
     _ensure_registered_model(client, name, sweep)
-    out = []
-    once = _OnceFilter()  # mlflow.pytorch warns about pickling at every version: say it once
+    rows: dict[str, tuple[ModelVersion, bool]] = {}
+    once = _OnceFilter()  # mlflow.pytorch warns about pickling at every model it saves: once
     logging.getLogger("mlflow.pytorch").addFilter(once)
     try:
         for label, row in best.items():
-            aliases = [alias_for(label)] + (["best"] if row is overall else [])
-            version, new = _version_for(client, name, sweep, row)
-            for alias in aliases:
-                client.set_registered_model_alias(name, alias, version)
-            if row is overall:
-                client.update_model_version(name, version, description=why)
-            run_id = str(row[schema.COL_RUN_ID])
-            out.append(Registered(label, run_id, version, tuple(aliases), new))
+            rows[label] = _row_version(client, name, sweep, row)
     finally:
         logging.getLogger("mlflow.pytorch").removeFilter(once)
+    for label, (version, _) in rows.items():
+        client.set_registered_model_alias(name, alias_for(label), version.version)
+    top = _best_version(client, name, rows[overall[schema.COL_LABEL]][0], why)
+    out = []
+    for label, (version, new) in rows.items():
+        is_best = label == overall[schema.COL_LABEL]
+        aliases = (alias_for(label), BEST_ALIAS) if is_best else (alias_for(label),)
+        out.append(
+            Registered(
+                label,
+                str(version.run_id),
+                str(version.version),
+                aliases,
+                new,
+                model_id=model_of(version) or "",
+                best_version=str(top.version) if is_best else None,
+            )
+        )
     return out
 
 
@@ -294,36 +334,218 @@ def _ensure_registered_model(client: MlflowClient, name: str, sweep: Sweep) -> N
         )
 
 
-def _version_for(
+def _row_version(
     client: MlflowClient, name: str, sweep: Sweep, row: Mapping[str, Any]
-) -> tuple[str, bool]:
+) -> tuple[ModelVersion, bool]:
+    """The row's registered version: the one registered earlier from the run's logged model,
+    else a new one (the model logged first); and whether it is new."""
     run_id = str(row[schema.COL_RUN_ID])
     for version in client.search_model_versions(f"name = '{name}' and run_id = '{run_id}'"):
-        return str(version.version), False
-    ckpt = sweep.ckpt_dir(str(row[schema.COL_CELL]), int(row[schema.COL_SEED])) / "best.ckpt"
-    with tempfile.TemporaryDirectory() as tmp:
-        if not ckpt.is_file():
-            ckpt = _download(client, run_id, Path(tmp) / "ckpt")
-        folder = Path(tmp) / MODEL_ARTIFACT
-        _save_mlflow_model(ckpt, folder)
-        client.log_artifacts(run_id, str(folder), artifact_path=MODEL_ARTIFACT)
+        if model_of(version) and version.tags.get(TAG_HOLDS) == HOLDS_ROW:
+            return version, False
     try:
         run = client.get_run(run_id)
     except Exception as exc:
         raise TrackingError(f"run {run_id} is not in the tracking store ({exc})") from None
-    version = client.create_model_version(
-        name,
-        source=f"{run.info.artifact_uri}/{MODEL_ARTIFACT}",
-        run_id=run_id,
-        tags={schema.TAG_LABEL: str(row[schema.COL_LABEL])},
-        description=f"{row[schema.COL_LABEL]}, seed {row[schema.COL_SEED]}",
-    )
+    model = _logged_model(client, sweep, run, row)
+    tags = _version_tags(row, sweep.spec.objective.metric)
+    version = _new_version(client, name, model, tags, HOLDS_ROW, _title(row))
     log.info("registered %s version %s (%s)", name, version.version, row[schema.COL_LABEL])
-    return str(version.version), True
+    return version, True
 
 
-def _save_mlflow_model(ckpt: Path, folder: Path) -> None:
-    """The checkpoint's network as an MLflow PyTorch model, with signature and input example."""
+def _best_version(client: MlflowClient, name: str, row: ModelVersion, why: str) -> ModelVersion:
+    """The version ``@best`` is on: the current one while it holds the best row's model and
+    is the newest version, else a new version of that model (``@best`` moved to it)."""
+    from mlflow.exceptions import MlflowException
+
+    newest = max(int(v.version) for v in client.search_model_versions(f"name = '{name}'"))
+    try:
+        current = client.get_model_version_by_alias(name, BEST_ALIAS)
+    except MlflowException:
+        current = None
+    if (
+        current is not None
+        and model_of(current) == model_of(row)
+        and current.tags.get(TAG_HOLDS) == HOLDS_BEST
+        and int(current.version) == newest
+    ):
+        if current.description != why:  # the means moved: the reason says so
+            client.update_model_version(name, current.version, description=why)
+        return current
+    model = client.get_logged_model(str(model_of(row)))
+    version = _new_version(client, name, model, row.tags, HOLDS_BEST, why)
+    client.set_registered_model_alias(name, BEST_ALIAS, version.version)
+    log.info("@best of %s is version %s (%s)", name, version.version, row.tags[schema.TAG_LABEL])
+    return version
+
+
+def _title(row: Mapping[str, Any]) -> str:
+    return f"{row[schema.COL_LABEL]}, seed {row[schema.COL_SEED]}"
+
+
+def _version_tags(row: Mapping[str, Any], objective: str) -> dict[str, str]:
+    """A version's tags: the row it holds (label, cell, seed) and its objective's value."""
+    return {
+        schema.TAG_LABEL: str(row[schema.COL_LABEL]),
+        schema.TAG_CELL: str(row[schema.COL_CELL]),
+        schema.TAG_SEED: str(row[schema.COL_SEED]),
+        TAG_OBJECTIVE: objective,
+        TAG_OBJECTIVE_VALUE: f"{float(row[objective]):.6g}",
+    }
+
+
+def model_of(version: ModelVersion) -> str | None:
+    """The id of the logged model a registered version comes from: its source is
+    ``models:/<model_id>`` (MLflow's SQL registry keeps no ``model_id`` of its own; its UI
+    reads the source the same way, for the version's "Source model" link)."""
+    found = _MODEL_SOURCE.match(version.source or "")
+    return version.model_id or (found.group(1) if found else None)
+
+
+def _new_version(
+    client: MlflowClient,
+    name: str,
+    model: LoggedModel,
+    tags: Mapping[str, Any],
+    holds: str,
+    description: str,
+) -> ModelVersion:
+    """A new version of ``name`` from the logged model, linked both ways: the version's source
+    is ``models:/<model_id>`` and the model lists the version (``mlflow.modelVersions``,
+    which MLflow's server sets itself and its client does not)."""
+    import json
+
+    from mlflow.utils.mlflow_tags import MLFLOW_MODEL_VERSIONS
+
+    with _global_tracking_uri(client):
+        version = client.create_model_version(
+            name,
+            source=f"models:/{model.model_id}",
+            run_id=model.source_run_id,
+            model_id=model.model_id,
+            tags={**{k: v for k, v in tags.items() if k != TAG_HOLDS}, TAG_HOLDS: holds},
+            description=description,
+        )
+    listed = json.loads(
+        client.get_logged_model(model.model_id).tags.get(MLFLOW_MODEL_VERSIONS) or "[]"
+    )
+    entry = {"name": name, "version": int(version.version)}  # as MLflow's server writes it
+    if entry not in listed:
+        client.set_logged_model_tags(
+            model.model_id, {MLFLOW_MODEL_VERSIONS: json.dumps([*listed, entry])}
+        )
+    return version
+
+
+@contextlib.contextmanager
+def _global_tracking_uri(client: MlflowClient) -> Iterator[None]:
+    """MLflow's process-wide tracking URI set to the client's for the block, then put back.
+
+    MLflow's SQL registry resolves a ``models:/<model_id>`` source through a client on the
+    process-wide URI, not the one the registering client was made with.
+    """
+    import mlflow
+    from mlflow.tracking._tracking_service import utils
+
+    before = getattr(utils, "_tracking_uri", None)
+    mlflow.set_tracking_uri(client.tracking_uri)
+    try:
+        yield
+    finally:
+        mlflow.set_tracking_uri(before)  # type: ignore[arg-type]  # None: unset again
+
+
+def _logged_model(
+    client: MlflowClient, sweep: Sweep, run: Run, row: Mapping[str, Any]
+) -> LoggedModel:
+    """The run's READY logged model, else one logged now from the trial's checkpoint."""
+    from mlflow.entities import LoggedModelStatus
+
+    found = client.search_logged_models(
+        [run.info.experiment_id],
+        filter_string=(
+            f"source_run_id = '{run.info.run_id}' AND status = 'READY' "
+            f"AND tags.`{schema.TAG_STUDY}` = '{sweep.name}'"
+        ),
+    )
+    if found:
+        return found[0]
+    tags = _version_tags(row, sweep.spec.objective.metric)
+    model = client.create_logged_model(
+        run.info.experiment_id,
+        name=_model_name(row),
+        source_run_id=run.info.run_id,
+        params=dict(run.data.params),  # as MLflow's own log_model does: the run's params
+        tags={schema.TAG_STUDY: sweep.name, **tags},
+        model_type=MODEL_TYPE,
+    )
+    try:
+        _log_model_files(client, sweep, run, row, model)
+        client.log_outputs(run.info.run_id, [_output(model.model_id)])
+        _link_test_metrics(client, run, model.model_id)
+    except BaseException:
+        client.finalize_logged_model(model.model_id, LoggedModelStatus.FAILED)
+        raise
+    return client.finalize_logged_model(model.model_id, LoggedModelStatus.READY)
+
+
+def _model_name(row: Mapping[str, Any]) -> str:
+    """``L_base + L_contr (n=60) s0``: a logged model's name holds no ``/ : . % " '``."""
+    return re.sub(r"[/:.%\"']", "_", f"{row[schema.COL_LABEL]} s{row[schema.COL_SEED]}")
+
+
+def _output(model_id: str) -> LoggedModelOutput:
+    from mlflow.entities import LoggedModelOutput
+
+    return LoggedModelOutput(model_id, step=0)
+
+
+def _log_model_files(
+    client: MlflowClient, sweep: Sweep, run: Run, row: Mapping[str, Any], model: LoggedModel
+) -> None:
+    """The checkpoint's network saved as the logged model's MLflow PyTorch model."""
+    from mlflow.models import Model
+
+    ckpt = sweep.ckpt_dir(str(row[schema.COL_CELL]), int(row[schema.COL_SEED])) / "best.ckpt"
+    with tempfile.TemporaryDirectory() as tmp:
+        if not ckpt.is_file():
+            ckpt = _download(client, run.info.run_id, Path(tmp) / "ckpt")
+        folder = Path(tmp) / MODEL_ARTIFACT
+        # The MLmodel file names its logged model, as mlflow.pytorch.log_model writes it.
+        meta = Model(
+            artifact_path=model.artifact_location,
+            run_id=run.info.run_id,
+            model_uuid=model.model_id,
+            model_id=model.model_id,
+        )
+        _save_mlflow_model(ckpt, folder, meta)
+        client.log_model_artifacts(model.model_id, str(folder))
+
+
+def _link_test_metrics(client: MlflowClient, run: Run, model_id: str) -> None:
+    """The trial's ``test/*`` metrics, as the model's: each key's last point logged again
+    with the model's id. The point is the run's own (its time, step and value), so the run's
+    history gains nothing (MLflow keeps one row per point)."""
+    from mlflow.entities import Metric
+
+    points = []
+    for key in sorted(k for k in run.data.metrics if k.startswith("test/")):
+        history = client.get_metric_history(run.info.run_id, key)
+        if history:
+            p = history[-1]
+            points.append(
+                Metric(
+                    p.key, p.value, p.timestamp, p.step, model_id=model_id, run_id=run.info.run_id
+                )
+            )
+    for i in range(0, len(points), 1000):  # MLflow's LogBatch limit
+        client.log_batch(run.info.run_id, metrics=points[i : i + 1000])
+
+
+def _save_mlflow_model(ckpt: Path, folder: Path, meta: Model) -> None:
+    """The checkpoint's network as an MLflow PyTorch model, with signature and input example;
+    ``meta`` is its ``MLmodel`` (the logged model's id and run)."""
     # deferred: torch, MLflow's model flavours.
     import mlflow.pytorch
     import numpy as np
@@ -354,6 +576,7 @@ def _save_mlflow_model(ckpt: Path, folder: Path) -> None:
         mlflow.pytorch.save_model(
             completer,
             str(folder),
+            mlflow_model=meta,
             signature=signature,
             input_example=example,
             serialization_format="pickle",

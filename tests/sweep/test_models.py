@@ -7,20 +7,29 @@ against a real ``mlflow server``.
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 from pathlib import Path
 
+import mlflow
 import pytest
 import torch
+import yaml
 from mlflow.tracking import MlflowClient
 
 import cops
 from cops.errors import ConfigError
 from cops.inference import load_checkpoint
 from cops.sweep import Sweep
-from cops.sweep.models import alias_for, registry_name, resolve_model
+from cops.sweep.models import (
+    alias_for,
+    model_of,
+    register_best,
+    registry_name,
+    resolve_model,
+)
 from tests.helpers.cli import cli_output
 from tests.helpers.specs import cli_args, fit_spec, sweep_options, write_spec
 
@@ -61,7 +70,7 @@ def test_a_finished_sweep_registers_the_best_trial_of_each_row(
     assert f"models: {name} (2 rows, 2 new); best: models:/{name}@best" in out
     client = MlflowClient(sweep.tracking_uri)
     versions = client.search_model_versions(f"name = '{name}'")
-    assert len(versions) == 2
+    assert len(versions) == 3  # a version per row, and @best's own
     results = sweep.results()
     metric = sweep.spec.objective.metric
     best_row = results.loc[results[metric].idxmin()]
@@ -69,7 +78,19 @@ def test_a_finished_sweep_registers_the_best_trial_of_each_row(
     assert best.run_id == best_row["run_id"]
     for label in ("L_base", "COPS"):
         version = client.get_model_version_by_alias(name, alias_for(label))
-        assert version.run_id == results.loc[results["label"] == label, "run_id"].item()
+        row = results.loc[results["label"] == label].iloc[0]
+        assert version.run_id == row["run_id"]
+        # Each version says which row, seed and objective value it holds.
+        assert version.tags["cops.label"] == label and version.tags["cops.seed"] == "0"
+        assert version.tags["cops.objective"] == metric
+        assert float(version.tags["cops.objective.value"]) == pytest.approx(row[metric], 1e-5)
+        assert version.aliases == [alias_for(label)]
+    # @best is the newest version, holding the best row's logged model and no other alias:
+    # MLflow's registry list shows the newest version's alias first.
+    assert int(best.version) == max(int(v.version) for v in versions)
+    assert best.aliases == ["best"] and best.description.startswith("@best: ")
+    row_version = client.get_model_version_by_alias(name, alias_for(best_row["label"]))
+    assert model_of(best) == model_of(row_version) is not None
     assert sweep.best_model() == f"models:/{name}@best"
     # mlflow.pytorch's pickling warning comes at every version it saves: printed once.
     err = (finished[2] / "run.stderr").read_text()
@@ -83,10 +104,11 @@ def test_running_a_finished_sweep_again_registers_nothing_twice(
     assert sweep.path is not None
     code, out, _ = cli_output(["run", str(sweep.path), *cli_args(root), "--no-progress"], capsys)
     assert code == 0 and "(2 rows, 0 new)" in out
-    versions = MlflowClient(sweep.tracking_uri).search_model_versions(
-        f"name = '{registry_name(sweep.name)}'"
-    )
-    assert len(versions) == 2
+    client = MlflowClient(sweep.tracking_uri)
+    versions = client.search_model_versions(f"name = '{registry_name(sweep.name)}'")
+    assert len(versions) == 3
+    exp = client.get_experiment_by_name(sweep.name)
+    assert len(client.search_logged_models([exp.experiment_id])) == 2
 
 
 def test_cops_load_model_gives_the_best_trials_network(
@@ -138,3 +160,66 @@ def test_a_model_name_that_names_nothing_is_one_line(finished: tuple[Sweep, str,
         resolve_model("models:/fit_resume-paper@worst", **kw)
     with pytest.raises(ConfigError, match=r"run 0{32} has no checkpoints/best.ckpt"):
         resolve_model("0" * 32, **kw)
+
+
+def test_each_version_is_a_logged_model_of_its_run_with_the_trials_test_metrics(
+    finished: tuple[Sweep, str, Path],
+) -> None:
+    sweep, _, root = finished
+    client = MlflowClient(sweep.tracking_uri)
+    name = registry_name(sweep.name)
+    exp = client.get_experiment_by_name(sweep.name)
+    assert exp is not None
+    models = {m.model_id: m for m in client.search_logged_models([exp.experiment_id])}
+    for version in client.search_model_versions(f"name = '{name}'"):
+        model = models[model_of(version)]  # version -> logged model -> run
+        assert model.source_run_id == version.run_id and str(model.status) == "READY"
+        run = client.get_run(version.run_id)
+        assert model.name == f"{run.data.tags['cops.label']} s0"
+        assert model.tags["cops.label"] == run.data.tags["cops.label"]
+        assert (
+            model.params["loss.contrastive.enabled"] == run.data.params["loss.contrastive.enabled"]
+        )
+        tests = {k: v for k, v in run.data.metrics.items() if k.startswith("test/")}
+        assert tests and {m.key: m.value for m in model.metrics} == tests
+        assert {m.run_id for m in model.metrics} == {run.info.run_id}
+        # The model's metrics are the run's own points: the run's history gained none.
+        assert len(client.get_metric_history(run.info.run_id, "test/all/rmse")) == 1
+        # The run lists it among its outputs (the run page's "Logged models").
+        assert [o.model_id for o in run.outputs.model_outputs] == [model.model_id]
+        # The model lists its registered versions (the Models tab's "Registered models").
+        listed = json.loads(model.tags["mlflow.modelVersions"])
+        assert {"name": name, "version": int(version.version)} in listed
+        # MLmodel names the logged model (MLflow 3's link from the files to the model).
+        folder = mlflow.artifacts.download_artifacts(
+            client.get_model_version_download_uri(name, version.version),
+            dst_path=str(root / f"mlmodel-{version.version}"),
+        )
+        meta = yaml.safe_load((Path(folder) / "MLmodel").read_text())
+        assert version.source == f"models:/{model.model_id}"  # the UI's "Source model" link
+        assert meta["model_id"] == model.model_id and meta["run_id"] == version.run_id
+
+
+def test_a_version_registered_before_logged_models_is_replaced_by_a_linked_one(
+    finished: tuple[Sweep, str, Path],
+) -> None:
+    sweep, _, _ = finished
+    client = MlflowClient(sweep.tracking_uri)
+    name = registry_name(sweep.name)
+    best = client.get_model_version_by_alias(name, "best")
+    run = client.get_run(best.run_id)
+    label = run.data.tags["cops.label"]
+    row = client.get_model_version_by_alias(name, alias_for(label))
+    # What an older cops registered: the run's model folder, no logged model, both aliases.
+    old = client.create_model_version(
+        name, source=f"{run.info.artifact_uri}/model", run_id=best.run_id, tags={"cops.label": "x"}
+    )
+    for alias in (alias_for(label), "best"):
+        client.set_registered_model_alias(name, alias, old.version)
+    registered = {r.label: r for r in register_best(sweep)}
+    assert not registered[label].new and registered[label].version == str(row.version)
+    assert client.get_model_version_by_alias(name, alias_for(label)).version == row.version
+    now = client.get_model_version_by_alias(name, "best")
+    assert int(now.version) > int(old.version) and model_of(now) == model_of(best)
+    assert registered[label].best_version == str(now.version)
+    assert client.get_model_version(name, old.version).aliases == []
