@@ -23,7 +23,9 @@ alphabetically last, so ``cell-*`` beside ``best`` would show first); when ``@be
 versions were added after it, its model is registered once more and ``@best`` moved to that
 version (the same logged model: nothing is copied). A search registers its best trial only.
 A run already registered with its logged model is not registered again; a version registered
-before logged models keeps its number and loses its aliases to the new one.
+before logged models keeps its number and loses its aliases to the new one. docs/models.md
+says how a version, its logged model and its run are linked (§2) and why ``@best`` has a
+version of its own (§3).
 """
 
 from __future__ import annotations

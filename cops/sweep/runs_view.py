@@ -23,7 +23,8 @@ It also gives each table row (label) its own colour (MLflow's ``mlflow.runColor`
 UI otherwise hashes run ids into a palette, and two rows can share one). A run that has a
 colour keeps it, so a colour picked in the UI stays. ``cops-sweep ui`` writes the view of every
 study it serves and prints each link (``write_runs_views``); the view is rewritten at each
-start, so save your own layouts under another name.
+start, so save your own layouts under another name. docs/models.md §4 describes the view and
+§5 what MLflow does not let a program set.
 """
 
 from __future__ import annotations
