@@ -378,6 +378,9 @@ def _best_version(client: MlflowClient, name: str, row: ModelVersion, why: str) 
     model = client.get_logged_model(str(model_of(row)))
     version = _new_version(client, name, model, row.tags, HOLDS_BEST, why)
     client.set_registered_model_alias(name, BEST_ALIAS, version.version)
+    if current is not None and current.tags.get(TAG_HOLDS) == HOLDS_BEST:  # say it moved
+        was = f"Was @best until version {version.version}. {current.description or ''}"
+        client.update_model_version(name, current.version, description=was.strip())
     log.info("@best of %s is version %s (%s)", name, version.version, row.tags[schema.TAG_LABEL])
     return version
 
@@ -442,20 +445,27 @@ def _new_version(
 
 @contextlib.contextmanager
 def _global_tracking_uri(client: MlflowClient) -> Iterator[None]:
-    """MLflow's process-wide tracking URI set to the client's for the block, then put back.
+    """MLflow's process-wide tracking URI set to the client's for the block, then put back,
+    with ``$MLFLOW_TRACKING_URI`` (which MLflow's setter writes, and unsets for None).
 
     MLflow's SQL registry resolves a ``models:/<model_id>`` source through a client on the
     process-wide URI, not the one the registering client was made with.
     """
+    import os
+
     import mlflow
     from mlflow.tracking._tracking_service import utils
 
-    before = getattr(utils, "_tracking_uri", None)
+    before, env = getattr(utils, "_tracking_uri", None), os.environ.get("MLFLOW_TRACKING_URI")
     mlflow.set_tracking_uri(client.tracking_uri)
     try:
         yield
     finally:
         mlflow.set_tracking_uri(before)  # type: ignore[arg-type]  # None: unset again
+        if env is None:
+            os.environ.pop("MLFLOW_TRACKING_URI", None)
+        else:
+            os.environ["MLFLOW_TRACKING_URI"] = env
 
 
 def _logged_model(

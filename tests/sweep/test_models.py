@@ -201,9 +201,11 @@ def test_each_version_is_a_logged_model_of_its_run_with_the_trials_test_metrics(
 
 
 def test_a_version_registered_before_logged_models_is_replaced_by_a_linked_one(
-    finished: tuple[Sweep, str, Path],
+    finished: tuple[Sweep, str, Path], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    sweep, _, _ = finished
+    sweep, _, root = finished
+    elsewhere = f"sqlite:///{root / 'elsewhere.db'}"  # the user's own, never written here
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", elsewhere)
     client = MlflowClient(sweep.tracking_uri)
     name = registry_name(sweep.name)
     best = client.get_model_version_by_alias(name, "best")
@@ -222,4 +224,7 @@ def test_a_version_registered_before_logged_models_is_replaced_by_a_linked_one(
     now = client.get_model_version_by_alias(name, "best")
     assert int(now.version) > int(old.version) and model_of(now) == model_of(best)
     assert registered[label].best_version == str(now.version)
+    # Registering set MLflow's process-wide URI for a moment: the user's is back as it was.
+    assert os.environ["MLFLOW_TRACKING_URI"] == elsewhere == mlflow.get_tracking_uri()
+    assert not (root / "elsewhere.db").exists()
     assert client.get_model_version(name, old.version).aliases == []
