@@ -27,7 +27,7 @@ TORCH_INDEX := https://download.pytorch.org/whl
 # The auto probe: a thread bounds the whole request, DNS lookup included, to 5 s.
 PROBE := import threading, urllib.request as u; ok = []; t = threading.Thread(target=lambda: ok.append(u.urlopen("$(TORCH_INDEX)/cpu/torch/", timeout=5).status), daemon=True); t.start(); t.join(5); raise SystemExit(ok != [200])
 
-.PHONY: setup demo test lint format bench lock clean FORCE
+.PHONY: setup demo test test-fast lint format bench lock clean FORCE
 
 ifneq ($(TORCH),auto)
 ifneq ($(TORCH),$(shell cat $(TORCH_BUILD) 2>/dev/null))
@@ -78,8 +78,26 @@ format: setup
 	$(BIN)/ruff format cops tests benchmarks
 	$(BIN)/ruff check --fix cops tests benchmarks
 
+# The suite on 2 test processes (pytest-xdist; a test module stays in one process, so its
+# fixtures are built once): most tests wait on real processes (workers, servers, a browser),
+# and the other process uses the core meanwhile. PYTEST_WORKERS=0 runs it in one process.
+PYTEST_WORKERS ?= 2
+PYTEST_PARALLEL = $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadscope)
+
 test: lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest $(PYTEST_PARALLEL)
+
+# For iterating: no lint, and none of the tests that start servers, clusters, browsers or
+# whole sweeps end to end (tests/services, tests/ui, and the end-to-end modules below).
+FAST_IGNORE = $(foreach t,$(E2E_TESTS),--ignore=tests/$(t).py)
+E2E_TESTS = test_ddp networks/test_overfit sweep/test_demo sweep/test_exactly_once \
+  sweep/test_fit_resume sweep/test_gpus sweep/test_models sweep/test_plugins \
+  sweep/test_real_data_path sweep/test_recovery sweep/test_table sweep/test_ui_command \
+  sweep/test_ui_links sweep/test_user_path
+
+test-fast: setup
+	$(BIN)/python -m pytest $(PYTEST_PARALLEL) -m "not slow and not gpu and not services" \
+	  --ignore=tests/ui --ignore=tests/services $(FAST_IGNORE)
 
 bench: setup
 	$(BIN)/python -m benchmarks

@@ -50,7 +50,8 @@ def test_a_worker_killed_mid_fit_resumes_from_last_checkpoint(stores: Path) -> N
     assert run.info.status == "FINISHED" and run.data.tags[schema.TAG_STATE] == "COMPLETE"
     assert "train/loss" in run.data.metrics and "val/rmse" in run.data.metrics
     artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
-    assert {"config.yaml", "checkpoints", "panels"} <= artifacts
-    panels = {Path(a.path).name for a in client.list_artifacts(run.info.run_id, "panels")}
-    assert {"day.png", "night.png", "rain.png"} <= panels
+    assert {"config.yaml", "checkpoints", "images"} <= artifacts
+    images = [Path(a.path).name for a in client.list_artifacts(run.info.run_id, "images")]
+    for condition in ("day", "night", "rain"):  # each panel as an MLflow image at step 0
+        assert [name for name in images if name.startswith(f"panel~{condition}+step+0+")]
     assert client.get_run(victim.user_attrs["run_id"]).info.status == "FAILED"

@@ -71,8 +71,9 @@ def test_a_moved_runs_folder_lists_downloads_and_loads_from_its_new_place(
         tracking_uri=_uri(moved),
     )
     assert Path(got).read_bytes() == trial.checkpoint.read_bytes()
-    (version,) = client.search_model_versions(f"name = '{registry_name(sweep.name)}'")
-    assert version.source is not None and version.source.startswith(root + "/")
+    name = registry_name(sweep.name)
+    version = client.get_model_version_by_alias(name, "best")  # its logged model's files
+    assert client.get_model_version_download_uri(name, version.version).startswith(root + "/")
     mlflow.set_tracking_uri(_uri(moved))
     try:  # the registered model, by alias, through MLflow's own loader
         loaded = mlflow.pytorch.load_model(f"models:/{registry_name(sweep.name)}@best")
