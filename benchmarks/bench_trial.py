@@ -32,6 +32,16 @@ from pathlib import Path
 from benchmarks._machine import describe
 
 _CHILD = "--child"
+_SYNTH = """
+import time
+from pathlib import Path
+from cops.config import resolve_config
+from cops.data import ensure_synthetic
+cfg = resolve_config("synthetic")
+t = time.perf_counter()
+ensure_synthetic(Path(cfg.data.root), cfg.data.synthesize)
+print(time.perf_counter() - t)
+"""
 
 
 def _child(root: Path, cell: int, threads: int, spawned: float) -> None:
@@ -165,8 +175,6 @@ def main(argv: list[str] | None = None) -> None:
 
     import yaml
 
-    from cops.config import resolve_config
-    from cops.data import ensure_synthetic
     from cops.sweep import Sweep, run_sweep
     from cops.sweep.spec import resolve_spec_path
 
@@ -178,11 +186,15 @@ def main(argv: list[str] | None = None) -> None:
         source = yaml.safe_load(resolve_spec_path("ablation_contr").read_text())
         source["cells"] = [source["cells"][args.cell]] if "cells" in source else source["cells"]
         (root / "spec.yaml").write_text(yaml.safe_dump(source, sort_keys=False))
-        cfg = resolve_config("synthetic")
-        assert cfg.data.synthesize is not None
-        t = time.perf_counter()
-        ensure_synthetic(Path(cfg.data.root), cfg.data.synthesize)
-        synth = time.perf_counter() - t
+        tree = str(args.tree.resolve()) if args.tree is not None else cwd
+        env = {**os.environ, "PYTHONPATH": tree + os.pathsep + os.environ.get("PYTHONPATH", "")}
+        # The set is written by the tree's own code, in a process of its own, as a worker would.
+        out = subprocess.run(
+            [sys.executable, "-c", _SYNTH], capture_output=True, text=True, cwd=root, env=env
+        )
+        if out.returncode != 0:
+            raise SystemExit(out.stderr[-4000:])
+        synth = float(out.stdout.strip().splitlines()[-1])
         sweep = Sweep.load(
             root / "spec.yaml",
             profile="synthetic",
@@ -191,7 +203,6 @@ def main(argv: list[str] | None = None) -> None:
             runs_dir=root / "runs",
         )
         run_sweep(sweep, workers=0)  # enqueue only, and the stores' first migrations
-        tree = str(args.tree.resolve()) if args.tree is not None else cwd
         # This file as a script: an older tree has no bench_trial of its own.
         cmd = [sys.executable, str(Path(__file__).resolve()), "--threads", str(args.threads)]
         spawned = time.time()
@@ -201,7 +212,7 @@ def main(argv: list[str] | None = None) -> None:
             text=True,
             check=False,
             cwd=root,
-            env={**os.environ, "PYTHONPATH": tree + os.pathsep + os.environ.get("PYTHONPATH", "")},
+            env=env,
         )
         if out.returncode != 0:
             raise SystemExit(out.stderr[-4000:])
