@@ -87,13 +87,15 @@ class Postgres:
             cur = conn.execute(sql, params or None)
             return list(cur.fetchall()) if cur.description else []
 
-    def terminate(self, application_prefix: str, *, keep: str = "") -> int:
-        """``pg_terminate_backend`` every session whose application_name has the prefix
-        (but ``keep``, this process's own); how many were cut."""
+    def terminate(self, application_prefix: str, *, database: str, keep: str = "") -> int:
+        """``pg_terminate_backend`` every session on ``database`` whose application_name has
+        the prefix (but ``keep``, this process's own); how many were cut. Only the test's own
+        database: another test process's sessions (``make test`` runs two) are not its to cut."""
         rows = self.execute(
             "SELECT pg_terminate_backend(pid) FROM pg_stat_activity "
-            "WHERE application_name LIKE %s AND application_name <> %s "
+            "WHERE datname = %s AND application_name LIKE %s AND application_name <> %s "
             "AND pid <> pg_backend_pid()",
+            database,
             application_prefix + "%",
             keep,
         )

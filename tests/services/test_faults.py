@@ -129,7 +129,9 @@ def test_cut_database_sessions_under_four_workers_lose_and_duplicate_nothing(
     try:
         for done in (8, 18, 28):  # three cuts, spread over the sweep
             wait_for(f"{done} trials done", lambda d=done: sweep.progress().done >= d, 180)
-            cut += postgres.terminate("cops-sweep", keep=application_name())
+            cut += postgres.terminate(
+                "cops-sweep", database=_database(topology), keep=application_name()
+            )
     finally:
         codes = finish(workers)
     assert cut >= 3, "no worker session was cut"
@@ -168,3 +170,10 @@ def test_an_mlflow_server_restart_mid_sweep_loses_no_result(topology: Topology) 
         run = runs[t.user_attrs["run_id"]]
         assert run["status"] == "FINISHED" and "test/all/rmse" in run["m"], run
     assert sweep.table().counts.complete == 6
+
+
+def _database(topology: Topology) -> str:
+    """The test's Optuna database, whose sessions it cuts."""
+    from sqlalchemy.engine import make_url
+
+    return str(make_url(topology.storage_url).database)

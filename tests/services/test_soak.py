@@ -104,7 +104,9 @@ def _soak(topology: Topology, postgres: Postgres, plan: Soak) -> dict[str, Any]:
                 killed.add(victim.pid)
                 start(rng.choice("ab"))  # its replacement, on either host
             elif action == "cut":
-                postgres.terminate("cops-sweep", keep=application_name())
+                postgres.terminate(
+                    "cops-sweep", database=_database(topology), keep=application_name()
+                )
             else:
                 topology.mlflow.stop(kill=True)
                 topology.mlflow.start()
@@ -182,3 +184,10 @@ def test_soak_long(topology: Topology, postgres: Postgres) -> None:
     figures = _soak(topology, postgres, plan)
     assert figures["faults"].get("kill", 0) >= 8 and figures["faults"].get("restart") == 1
     assert figures["retries_with_checkpoint"] >= 4
+
+
+def _database(topology: Topology) -> str:
+    """The test's Optuna database, whose sessions it cuts."""
+    from sqlalchemy.engine import make_url
+
+    return str(make_url(topology.storage_url).database)
