@@ -61,6 +61,8 @@ _LOG_TAIL = 5  # lines of a failed server's log quoted in the error
 
 #: The address browsers reach MLflow's UI at, when it is not where this host serves it.
 MLFLOW_UI_URL_ENV = "COPS_MLFLOW_UI_URL"
+#: MLflow's switch for the job runner its server starts (``mlflow.environment_variables``).
+JOB_EXECUTION_ENV = "MLFLOW_SERVER_ENABLE_JOB_EXECUTION"
 #: Where ``mlflow ui`` serves by default: the links' base before any ``cops-sweep ui`` ran.
 MLFLOW_UI_DEFAULT = f"http://127.0.0.1:{schema.MLFLOW_UI_PORT}"
 
@@ -238,7 +240,11 @@ def start_uis(
             args += ["--artifacts-destination", artifacts.as_uri()]
         args += ["--host", host, "--port", str(mlflow_port), "--workers", "1"]
         health = f"{url}/health"
-        uis.append(_start("mlflow ui", _landing(url), health, args, log_dir / "mlflow-ui.log"))
+        # MLflow's job runner (Huey consumers for its GenAI jobs, which cops uses none of)
+        # starts beside the server and slows its start: off unless the user asks for it.
+        env = {JOB_EXECUTION_ENV: "false", **os.environ}
+        log = log_dir / "mlflow-ui.log"
+        uis.append(_start("mlflow ui", _landing(url), health, args, log, env=env))
     else:
         uis.append(UI("MLflow (tracking server)", _landing(mask_url(tracking_uri).rstrip("/"))))
     url = f"http://{host}:{dashboard_port}"
@@ -257,9 +263,17 @@ def _landing(base: str) -> str:
     return f"{base}/#/experiments?{schema.MLFLOW_UI_TRAINING_VIEW}"
 
 
-def _start(name: str, url: str, health: str, args: list[str], log: Path) -> UI:
+def _start(
+    name: str,
+    url: str,
+    health: str,
+    args: list[str],
+    log: Path,
+    *,
+    env: dict[str, str] | None = None,
+) -> UI:
     handle = log.open("wb")
-    proc = subprocess.Popen(args, stdout=handle, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(args, stdout=handle, stderr=subprocess.STDOUT, env=env)
     return UI(name, url, health, proc, log, handle)
 
 

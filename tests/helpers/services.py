@@ -152,7 +152,8 @@ class MlflowServer:
                 stdout=out,
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
-                env={**os.environ, **self.env},
+                # No job runner (MLflow's GenAI jobs; as cops-sweep ui starts MLflow).
+                env={"MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false", **os.environ, **self.env},
             )
         self.wait_healthy()
 

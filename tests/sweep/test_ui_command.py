@@ -142,7 +142,29 @@ def test_it_names_mlflow_while_it_starts_and_gives_its_address_once_it_answers(
         assert lines.index(f"mlflow ui: {url}") > next(
             i for i, ln in enumerate(lines) if ln.startswith(starting)
         )
+        # Without MLflow's job runner (Huey consumers for GenAI jobs), which slows its start.
+        assert not [c for c in _descendants(proc.pid) if "huey" in c], _descendants(proc.pid)
     finally:
         proc.send_signal(signal.SIGTERM)
         code = proc.wait(timeout=40)
     assert code == 0, log.read_text()
+
+
+def _descendants(pid: int) -> list[str]:
+    """The command lines of every process under ``pid`` (Linux's /proc)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # gone meanwhile
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = [], list(children.get(pid, []))
+    while todo:
+        child = todo.pop()
+        try:
+            found.append((Path("/proc") / str(child) / "cmdline").read_text().replace("\0", " "))
+        except OSError:
+            continue
+        todo += children.get(child, [])
+    return found
