@@ -5,9 +5,11 @@ calls when a sweep finishes: it writes ``<name>.md``, ``.tex``, ``.csv`` and the
 ``<runs dir>/tables/<study>/`` and logs them under ``tables/`` on the study's parent MLflow run.
 
 It then annotates the sweep for the UIs (``annotate_study``): the parent run gets the best
-trial's metrics under ``best/``, ``cops.best_run_id`` / ``cops.best_label`` and the spec as
-``spec.yaml``; every child run a name that starts with what tells it apart (``run_name``) and
-a description with its overrides and the checkpoint its test metrics come from; the Optuna
+trial's metrics under ``winner/`` (``schema.BEST_METRIC_PREFIX``: a prefix MLflow's chart
+view sorts after the trials' ``test/``, ``train/`` and ``val/``), ``cops.best_run_id`` /
+``cops.best_label`` and the spec as ``spec.yaml``; every child run a name that starts with
+what tells it apart (``run_name``) and a description with its overrides and the checkpoint its
+test metrics come from; the Optuna
 study a note with the table, a link to the parent run, cops's importance of each axis and
 each cell's trial numbers, and each trial a note with its label and a link to its run. A
 grid's importance (``cops.sweep.importance``: a one-way ANOVA of the objective per axis) is
