@@ -53,6 +53,9 @@ services:
       MLFLOW_AUTH_CONFIG_PATH: /etc/mlflow/basic_auth.ini
       MLFLOW_AUTH_ADMIN_PASSWORD: ${MLFLOW_ADMIN_PASSWORD:?set MLFLOW_ADMIN_PASSWORD in .env}
       MLFLOW_FLASK_SERVER_SECRET_KEY: ${MLFLOW_SECRET_KEY:?set MLFLOW_SECRET_KEY in .env}
+      # MLflow's job runner (Huey consumers for its GenAI jobs, which cops uses none of) slows
+      # the server's start and keeps its consumers busy: off, as cops-sweep ui runs MLflow.
+      MLFLOW_SERVER_ENABLE_JOB_EXECUTION: "false"
     volumes:
       - mlartifacts:/mlartifacts
       - ./services/mlflow/basic_auth.ini:/etc/mlflow/basic_auth.ini:ro

@@ -3,6 +3,7 @@ copy a live SQLite store and start a server on a loopback port."""
 
 from __future__ import annotations
 
+import os
 import sqlite3
 import subprocess
 import time
@@ -33,9 +34,11 @@ def copy_sqlite(src: Path, dst: Path) -> None:
 
 
 def start(args: list[str], log: Path) -> subprocess.Popen[bytes]:
-    """Start a server process with its output in ``log``."""
+    """Start a server process with its output in ``log``, without the developer's own
+    ``COPS_MLFLOW_UI_URL`` (the tests give the UIs' addresses themselves)."""
+    env = {k: v for k, v in os.environ.items() if k != "COPS_MLFLOW_UI_URL"}
     with log.open("wb") as out:
-        return subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT)
+        return subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, env=env)
 
 
 def wait_healthy(
