@@ -28,6 +28,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from benchmarks._machine import describe
 
@@ -35,6 +36,7 @@ _CHILD = "--child"
 _SYNTH = """
 import time
 from pathlib import Path
+from typing import Any
 from cops.config import resolve_config
 from cops.data import ensure_synthetic
 cfg = resolve_config("synthetic")
@@ -44,7 +46,20 @@ print(time.perf_counter() - t)
 """
 
 
-def _child(root: Path, cell: int, threads: int, spawned: float) -> None:
+def _sweep(root: Path) -> Any:
+    """The one-cell sweep in ``root``, on its SQLite stores."""
+    from cops.sweep import Sweep
+
+    return Sweep.load(
+        root / "spec.yaml",
+        profile="synthetic",
+        storage=f"sqlite:///{root / 'optuna.db'}",
+        tracking_uri=f"sqlite:///{root / 'mlflow.db'}",
+        runs_dir=root / "runs",
+    )
+
+
+def _child(root: Path, threads: int, spawned: float) -> None:
     import collections
     import functools
 
@@ -79,8 +94,8 @@ def _child(root: Path, cell: int, threads: int, spawned: float) -> None:
     marks.append(("import cops.train (torch, Lightning)", time.perf_counter() - t))
 
     from cops.data.module import CopsDataModule
-    from cops.sweep import Sweep, fit_objective, run_worker, tracking, worker
     from cops.sweep import checkpoints as ckpt
+    from cops.sweep import fit_objective, run_worker, tracking, worker
 
     for step in ("_check_claim", "_set_up", "_start_run", "_record_outcome", "_finish_run"):
         timed(worker, step, f"worker {step.lstrip('_').replace('_', ' ')}")
@@ -137,13 +152,7 @@ def _child(root: Path, cell: int, threads: int, spawned: float) -> None:
     import torch
 
     torch.set_num_threads(threads)
-    sweep = Sweep.load(
-        root / "spec.yaml",
-        profile="synthetic",
-        storage=f"sqlite:///{root / 'optuna.db'}",
-        tracking_uri=f"sqlite:///{root / 'mlflow.db'}",
-        runs_dir=root / "runs",
-    )
+    sweep = _sweep(root)
     t = time.perf_counter()
     report = run_worker(sweep, objective=objective, max_trials=1, poll_interval=0.2)
     worker_wall = time.perf_counter() - t
@@ -167,15 +176,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=1, help="intra-op threads of the trial")
     parser.add_argument("--cell", type=int, default=0, help="which of the grid's cells")
     parser.add_argument("--tree", type=Path, help="profile this checkout's cops instead")
-    parser.add_argument(_CHILD, nargs=3, help=argparse.SUPPRESS)
+    parser.add_argument(_CHILD, nargs=2, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
-        _child(Path(args.child[0]), int(args.child[1]), args.threads, float(args.child[2]))
+        _child(Path(args.child[0]), args.threads, float(args.child[1]))
         return
 
     import yaml
 
-    from cops.sweep import Sweep, run_sweep
+    from cops.sweep import run_sweep
     from cops.sweep.spec import resolve_spec_path
 
     root = Path(tempfile.mkdtemp(prefix="bench_trial_"))
@@ -184,7 +193,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         print(f"machine: {describe()}")
         source = yaml.safe_load(resolve_spec_path("ablation_contr").read_text())
-        source["cells"] = [source["cells"][args.cell]] if "cells" in source else source["cells"]
+        source["cells"] = [source["cells"][args.cell]]
         (root / "spec.yaml").write_text(yaml.safe_dump(source, sort_keys=False))
         tree = str(args.tree.resolve()) if args.tree is not None else cwd
         env = {**os.environ, "PYTHONPATH": tree + os.pathsep + os.environ.get("PYTHONPATH", "")}
@@ -195,19 +204,12 @@ def main(argv: list[str] | None = None) -> None:
         if out.returncode != 0:
             raise SystemExit(out.stderr[-4000:])
         synth = float(out.stdout.strip().splitlines()[-1])
-        sweep = Sweep.load(
-            root / "spec.yaml",
-            profile="synthetic",
-            storage=f"sqlite:///{root / 'optuna.db'}",
-            tracking_uri=f"sqlite:///{root / 'mlflow.db'}",
-            runs_dir=root / "runs",
-        )
-        run_sweep(sweep, workers=0)  # enqueue only, and the stores' first migrations
+        run_sweep(_sweep(root), workers=0)  # enqueue only, and the stores' first migrations
         # This file as a script: an older tree has no bench_trial of its own.
         cmd = [sys.executable, str(Path(__file__).resolve()), "--threads", str(args.threads)]
         spawned = time.time()
         out = subprocess.run(
-            [*cmd, _CHILD, str(root), str(args.cell), repr(spawned)],
+            [*cmd, _CHILD, str(root), repr(spawned)],
             capture_output=True,
             text=True,
             check=False,

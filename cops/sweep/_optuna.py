@@ -316,7 +316,7 @@ def _grid_reading(
 ) -> list[str]:
     """The grid's sections of the study note: its axes and importance, how to read the
     dashboard's plots on a grid, and its cells with the trials of each."""
-    axes = grid_axes(sweep)
+    axes = sweep.grid_axes
     params = [k for k, d in axes.items() if d is not None]
     flat = [k for k, d in axes.items() if d is None]
     lines = []

@@ -30,7 +30,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from cops import schema
-from cops.sweep._optuna import grid_axes
 from cops.sweep.cells import display_value
 from cops.tables.stats import one_way_anova
 
@@ -192,7 +191,7 @@ def grid_importance(sweep: Sweep) -> GridImportance | None:
     COMPLETE."""
     if sweep.is_search:
         return None
-    axes = list(grid_axes(sweep))
+    axes = list(sweep.grid_axes)
     metric = sweep.spec.objective.metric
     cells = sweep.results(by="cell")
     if not axes or cells.empty or f"{metric}:seeds" not in cells.columns:

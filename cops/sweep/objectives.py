@@ -95,6 +95,7 @@ class TrialContext:
         from lightning.pytorch.loggers import MLFlowLogger
 
         logged = self.logged
+        epoch_steps: set[int | None] = set()  # the steps this run's `epoch` was logged at
 
         class TrialLogger(MLFlowLogger):
             """Lightning's MLflow logger without its params: the tracker logs the flattened
@@ -111,8 +112,6 @@ class TrialContext:
             past the last epoch: ``epoch`` is logged once per step, never with test
             metrics."""
 
-            epoch_steps: set[int | None]
-
             def log_hyperparams(self, params: dict[str, Any] | Namespace) -> None:
                 return None
 
@@ -120,10 +119,9 @@ class TrialContext:
                 rest = dict(metrics)
                 epoch = rest.pop("epoch", None)
                 test = {k: rest.pop(k) for k in list(rest) if k.startswith("test/")}
-                steps = self.__dict__.setdefault("epoch_steps", set())
-                if epoch is not None and not test and step not in steps:
+                if epoch is not None and not test and step not in epoch_steps:
                     rest["epoch"] = epoch
-                    steps.add(step)
+                    epoch_steps.add(step)
                 if test:
                     super().log_metrics(test, 0)
                 if rest:

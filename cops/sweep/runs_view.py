@@ -42,7 +42,6 @@ from typing import TYPE_CHECKING, Any
 from cops import schema
 from cops._util import mask_url
 from cops.errors import CopsError
-from cops.sweep._optuna import grid_axes
 from cops.sweep.study import Sweep, list_studies
 from cops.sweep.tracking import Tracker, open_client
 
@@ -59,7 +58,6 @@ __all__ = [
     "axis_columns",
     "colour_rows",
     "runs_view_url",
-    "varied_axes",
     "view_state",
     "write_runs_view",
     "write_runs_views",
@@ -118,15 +116,6 @@ def runs_view_url(base: str, experiment_id: str) -> str:
     the experiment's runs page in the "Model training" view, opened on cops's saved view."""
     query = f"{schema.MLFLOW_UI_TRAINING_VIEW}&viewStateShareKey={VIEW_ID}"
     return f"{base.rstrip('/')}/#/experiments/{experiment_id}/runs?{query}"
-
-
-def varied_axes(sweep: Sweep) -> list[str]:
-    """The dotted config keys the sweep varies: a grid's axes (``grid_axes``: the keys whose
-    value differs between its cells), a search's space."""
-    if sweep.is_search:
-        assert sweep.spec.search is not None
-        return list(sweep.spec.search.space)
-    return list(grid_axes(sweep))
 
 
 def axis_columns(runs: Sequence[Run], axes: Sequence[str]) -> list[str]:
@@ -273,7 +262,7 @@ def write_runs_view(sweep: Sweep) -> RunsView | None:
         return None
     runs = _trial_runs(client, exp.experiment_id)
     objective = sweep.spec.objective.metric
-    params = axis_columns(runs, varied_axes(sweep))
+    params = axis_columns(runs, sweep.axis_keys)
     state = view_state(
         objective=objective,
         minimize=sweep.direction == "minimize",

@@ -385,9 +385,6 @@ def _storage_class() -> type[optuna.storages.RDBStorage]:
     from optuna.storages._rdb import models
     from optuna.storages._rdb.storage import _create_scoped_session
     from optuna.trial import TrialState
-    from sqlalchemy.dialects import mysql as mysql_dialect
-    from sqlalchemy.dialects import postgresql as postgresql_dialect
-    from sqlalchemy.dialects import sqlite as sqlite_dialect
 
     class _RDBStorage(optuna.storages.RDBStorage):
         """Optuna's RDB storage, whose stale trials include a claim that never beat."""
@@ -447,33 +444,41 @@ def _storage_class() -> type[optuna.storages.RDBStorage]:
             if trial is None:
                 raise KeyError(models.NOT_FOUND_MSG)
             self.check_trial_is_updatable(trial_id, trial.state)
-            dialect = self.engine.name
-            if dialect == "mysql":
-                for row in rows:
-                    insert = mysql_dialect.insert(model_cls).values(**row)
-                    session.execute(
-                        insert.on_duplicate_key_update(value_json=insert.inserted.value_json)
-                    )
-                return
-            if dialect not in ("sqlite", "postgresql"):
-                for row in rows:
-                    attr = model_cls.find_by_trial_and_key(trial, row["key"], session)
-                    if attr is None:
-                        session.add(model_cls(**row))
-                    else:
-                        attr.value_json = row["value_json"]
-                return
-            module = sqlite_dialect if dialect == "sqlite" else postgresql_dialect
-            for i in range(0, len(rows), _UPSERT_ROWS):
-                insert = module.insert(model_cls).values(rows[i : i + _UPSERT_ROWS])
-                session.execute(
-                    insert.on_conflict_do_update(
-                        index_elements=[model_cls.trial_id, model_cls.key],
-                        set_={"value_json": insert.excluded.value_json},
-                    )
-                )
+            _upsert(session, model_cls, trial, rows, self.engine.name)
 
     return _RDBStorage
+
+
+def _upsert(
+    session: Any, model_cls: Any, trial: Any, rows: list[dict[str, Any]], dialect: str
+) -> None:
+    """Insert or update a trial's attr ``rows`` (``trial_id``, ``key``, ``value_json``) in
+    ``model_cls``'s table: multi-row upserts on SQLite and PostgreSQL, one upsert a row on
+    MySQL, Optuna's read-then-write elsewhere."""
+    from sqlalchemy.dialects import mysql, postgresql, sqlite
+
+    if dialect == "mysql":
+        for row in rows:
+            insert = mysql.insert(model_cls).values(**row)
+            session.execute(insert.on_duplicate_key_update(value_json=insert.inserted.value_json))
+        return
+    if dialect not in ("sqlite", "postgresql"):
+        for row in rows:
+            attr = model_cls.find_by_trial_and_key(trial, row["key"], session)
+            if attr is None:
+                session.add(model_cls(**row))
+            else:
+                attr.value_json = row["value_json"]
+        return
+    module = sqlite if dialect == "sqlite" else postgresql
+    for i in range(0, len(rows), _UPSERT_ROWS):
+        insert = module.insert(model_cls).values(rows[i : i + _UPSERT_ROWS])
+        session.execute(
+            insert.on_conflict_do_update(
+                index_elements=[model_cls.trial_id, model_cls.key],
+                set_={"value_json": insert.excluded.value_json},
+            )
+        )
 
 
 def set_user_attrs(
